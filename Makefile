@@ -1,0 +1,25 @@
+# Quick start: `make demo` (set up + build a synthetic walkthrough and serve it), `make test`.
+SHELL := /bin/bash
+VENV := .venv
+PY := $(VENV)/bin/python
+IBR := $(VENV)/bin/ibr
+STAMP := $(VENV)/.installed
+
+.PHONY: setup demo test lint typecheck clean
+
+$(STAMP): pyproject.toml scripts/setup.sh
+	bash scripts/setup.sh
+	touch $(STAMP)
+
+setup: $(STAMP)
+
+demo: setup
+	bash scripts/demo.sh
+
+test: setup
+	$(VENV)/bin/ruff check proto worker server tests
+	$(VENV)/bin/mypy proto worker server
+	$(VENV)/bin/pytest -q -m 'not bench'
+
+clean:
+	rm -rf $(VENV) data out

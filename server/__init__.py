@@ -1,0 +1,1 @@
+"""The service: FastAPI app (REST + websockets), render sessions and the render engine."""
