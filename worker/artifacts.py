@@ -178,3 +178,6 @@ class ImageWarp:
 @dataclass
 class Warps:
     images: list[ImageWarp]
+    stats: dict[str, float] = field(default_factory=dict)
+    """Totals over the images (usable, borrowed, worst_condition_number, triangles…); added by
+    warp_operators (additive change)."""
