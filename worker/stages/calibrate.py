@@ -215,13 +215,13 @@ def load_known_cameras(source: Path, ingested: Ingested) -> tuple[list[Camera | 
             raise BuildError(f"{source}: not a readable cameras.json ({e})") from e
     cams: list[Camera | None] = []
     for name, rgb in zip(ingested.names, ingested.images, strict=True):
-        cam = given.get(name)
-        if cam is None:
+        known = given.get(name)
+        if known is None:
             warnings.append(f"{name}: no camera in {source.name}; left unregistered")
             cams.append(None)
             continue
         h, w = rgb.shape[:2]
-        cams.append(cam if (cam.width, cam.height) == (w, h) else cam.scaled(w, h))
+        cams.append(known if (known.width, known.height) == (w, h) else known.scaled(w, h))
     return cams, list(dict.fromkeys(warnings))
 
 
@@ -252,7 +252,7 @@ def run_known(config: Config, ingested: Ingested, known: Path, work: Path) -> Ca
             K = cam.K
             pcam = pycolmap.Camera.create_from_model_name(
                 dbim.camera_id, "PINHOLE", 0.0, cam.width, cam.height)
-            pcam.params = np.array([K[0, 0], K[1, 1], K[0, 2] + 0.5, K[1, 2] + 0.5])
+            pcam.params = [K[0, 0], K[1, 1], K[0, 2] + 0.5, K[1, 2] + 0.5]
             db.update_camera(pcam)
             rec.add_camera_with_trivial_rig(pcam)
             kp = np.asarray(db.read_keypoints(dbim.image_id))[:, :2].astype(np.float64)

@@ -71,7 +71,7 @@ def load_photo(path: Path, config: Config) -> tuple[NDArray[np.uint8], tuple[int
     oh, ow = rgb.shape[:2]
     if ow > config.working_width:
         nh = max(1, round(oh * config.working_width / ow))
-        rgb = cv2.resize(rgb, (config.working_width, nh), interpolation=cv2.INTER_AREA)
+        rgb = np.asarray(cv2.resize(rgb, (config.working_width, nh), interpolation=cv2.INTER_AREA), np.uint8)
     return np.ascontiguousarray(rgb), (ow, oh)
 
 
