@@ -1,0 +1,22 @@
+"""Baseline render modes for side-by-side comparison with "ours" (registered in the engine's registry).
+
+- `ulr`: unstructured lumigraph on the package's Poisson proxy mesh (server.render.baselines.ulr);
+- `videomesh`: direct 3D reprojection of each image's triangulated depth samples (…videomesh);
+- `nearest`: nearest photo on a fitted plane, cross-faded between the two nearest (…nearest).
+
+All three are numpy/OpenCV implementations registered for every backend ("*"): on the "gl" backend
+they run the same CPU code (their frames' stats say ``implementation: "reference"``).
+"""
+
+from __future__ import annotations
+
+from server.render.baselines.nearest import render_nearest
+from server.render.baselines.ulr import render_ulr
+from server.render.baselines.videomesh import render_videomesh
+from server.render.engine import register_mode
+
+BASELINE_MODES = ("ulr", "videomesh", "nearest")
+
+register_mode("ulr", "*", render_ulr)
+register_mode("videomesh", "*", render_videomesh)
+register_mode("nearest", "*", render_nearest)

@@ -1,0 +1,168 @@
+"""Baseline `nearest`: the nearest photo projected onto a fitted plane, cross-faded between the two
+nearest photos by distance (Street-View-like navigation).
+
+Per input image a plane is fitted (RANSAC, then least squares on the inliers) to the reconstructed
+points seen by that camera — the image's SfM/MVS depth samples back-projected. A novel pixel's ray is
+intersected with that plane and the point is projected into the photo. The two input cameras whose
+centres are nearest the novel centre are drawn and cross-faded with weights inversely proportional to
+their distances (w₁ = d₂/(d₁+d₂)); where only one covers a pixel it is used alone.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from proto.cameras import Camera
+from proto.package import SOURCE_MVS, SOURCE_SFM, PackageImage
+from server.render.baselines.common import F64, pixel_grid, sample_photo, to_frame
+from server.render.engine import Frame, RendererState, RenderRequest
+
+log = logging.getLogger(__name__)
+
+MODE = "nearest"
+
+
+@dataclass(frozen=True)
+class NearestConfig:
+    """Parameters of the `nearest` baseline."""
+
+    ransac_iterations: int = 300
+    """RANSAC hypotheses (3-point planes) per image."""
+    inlier_fraction: float = 0.02
+    """Inlier threshold: point-plane distance below this fraction of the median sample depth."""
+    seed: int = 0
+    """RNG seed of RANSAC (deterministic planes)."""
+
+
+@dataclass(frozen=True)
+class Plane:
+    """Plane n·x = d in world coordinates, n unit."""
+
+    normal: F64
+    offset: float
+
+
+def fit_plane(points: F64, scale: float, config: NearestConfig = NearestConfig()) -> Plane | None:
+    """RANSAC + least-squares plane through (N, 3) points; `scale` sets the inlier threshold
+    (config.inlier_fraction · scale). None with fewer than 3 non-collinear finite points."""
+    pts = np.asarray(points, np.float64).reshape(-1, 3)
+    pts = pts[np.isfinite(pts).all(1)]
+    if len(pts) < 3:
+        return None
+    rng = np.random.default_rng(config.seed)
+    thr = config.inlier_fraction * max(scale, 1e-9)
+    best_inliers: NDArray[np.bool_] | None = None
+    best_count = 0
+    for _ in range(config.ransac_iterations):
+        a, b, c = pts[rng.choice(len(pts), 3, replace=False)]
+        n = np.cross(b - a, c - a)
+        nn = np.linalg.norm(n)
+        if nn < 1e-12:
+            continue
+        n /= nn
+        inl = np.abs(pts @ n - n @ a) < thr
+        cnt = int(inl.sum())
+        if cnt > best_count:
+            best_count, best_inliers = cnt, inl
+    sel = pts[best_inliers] if best_inliers is not None and best_count >= 3 else pts
+    centroid = sel.mean(0)
+    _, s, vt = np.linalg.svd(sel - centroid, full_matrices=False)
+    if s[1] < 1e-9 * max(s[0], 1e-30):
+        return None  # collinear
+    n = vt[2]
+    return Plane(normal=n, offset=float(n @ centroid))
+
+
+def image_plane(image: PackageImage, config: NearestConfig = NearestConfig()) -> Plane:
+    """The plane of one input image: fitted to its reconstructed samples (all samples when it has
+    fewer than 3 reconstructed ones); a fronto-parallel plane at the median depth (or 1 unit) when no
+    plane can be fitted."""
+    cam = image.camera
+    src = np.asarray(image.sample_source)
+    rec = (src == SOURCE_SFM) | (src == SOURCE_MVS)
+    use = rec if rec.sum() >= 3 else np.ones(len(src), bool)
+    xy = np.asarray(image.sample_xy, np.float64)[use]
+    z = np.asarray(image.sample_depth, np.float64)[use]
+    good = np.isfinite(z) & (z > 0) & np.isfinite(xy).all(1)
+    xy, z = xy[good], z[good]
+    median = float(np.median(z)) if len(z) else 1.0
+    plane = fit_plane(cam.backproject(xy, z), median, config) if len(z) >= 3 else None
+    if plane is None:
+        n = cam.forward
+        return Plane(normal=n, offset=float(n @ (cam.center + median * n)))
+    return plane
+
+
+def project_through_plane(novel: Camera, source: Camera, plane: Plane, uv: F64) -> F64:
+    """Pixels `uv` (P, 2) of `novel` → pixels (P, 2) of `source` via their rays' intersection with
+    `plane`; NaN where the ray misses the plane (parallel or behind) or the point is behind `source`."""
+    rays = novel.pixel_rays(uv)
+    c = novel.center
+    denom = rays @ plane.normal
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = (plane.offset - c @ plane.normal) / denom
+    ok = np.isfinite(s) & (s > 0) & (np.abs(denom) > 1e-9)
+    X = c[None, :] + rays * np.where(ok, s, 0.0)[:, None]
+    out, z = source.project(X)
+    out[~ok | ~(z > 0)] = np.nan
+    return out
+
+
+def _planes(state: RendererState, config: NearestConfig) -> list[Plane]:
+    cache = state.cache.setdefault(MODE, {})
+    if "planes" not in cache:
+        cache["planes"] = [image_plane(im, config) for im in state.package.images]
+    planes: list[Plane] = cache["planes"]
+    return planes
+
+
+def render_nearest(
+    state: RendererState, request: RenderRequest, config: NearestConfig = NearestConfig()
+) -> Frame:
+    """The `nearest` mode (reference implementation; also used on the GL backend)."""
+    t0 = time.perf_counter()
+    cam = request.camera
+    images = state.package.images
+    planes = _planes(state, config)
+    t_setup = time.perf_counter()
+    candidates = [i for i in range(len(images)) if i not in request.exclude]
+    uv = pixel_grid(cam.width, cam.height)
+    n_px = len(uv)
+    if not candidates:
+        return to_frame(
+            np.zeros((n_px, 3), np.float32), np.zeros(n_px, bool), cam, {"cameras_used": [], "timings_ms": {}}
+        )
+    dists = np.array([np.linalg.norm(images[i].camera.center - cam.center) for i in candidates])
+    order = np.lexsort((np.array(candidates), dists))[:2]
+    chosen = [candidates[j] for j in order]
+    d = dists[order]
+    colors, valids = [], []
+    for i in chosen:
+        src_uv = project_through_plane(cam, images[i].camera, planes[i], uv)
+        col, inside = sample_photo(images[i].photo, src_uv)
+        colors.append(col)
+        valids.append(inside)
+    if len(chosen) == 2:
+        total = d[0] + d[1]
+        w0 = 0.5 if total <= 1e-12 else float(d[1] / total)
+        w = np.stack([np.full(n_px, w0), np.full(n_px, 1.0 - w0)])
+        v = np.stack(valids)
+        w = np.where(v, w, 0.0)
+        s = w.sum(0)
+        w = np.where(s > 0, w / np.maximum(s, 1e-12), 0.0)
+        rgb = (w[0, :, None] * colors[0] + w[1, :, None] * colors[1]).astype(np.float32)
+        covered = np.asarray(v.any(0), dtype=bool)
+    else:
+        rgb, covered = colors[0], valids[0]
+    t_end = time.perf_counter()
+    stats = {
+        "cameras_used": chosen,
+        "n_triangles": 0,
+        "timings_ms": {"select": (t_setup - t0) * 1e3, "warp": (t_end - t_setup) * 1e3},
+    }
+    return to_frame(rgb, covered, cam, stats)
