@@ -1,0 +1,88 @@
+"""Sky detection: runs only where depthless superpixels touch the top border, and finds the sky there."""
+
+from __future__ import annotations
+
+import numpy as np
+from superpixel_scenes import block_superpixels, samples_in
+
+from worker.artifacts import SOURCE_SKY, SP_SKY
+from worker.stages.depth_synthesis import Config as SynthConfig
+from worker.stages.depth_synthesis import synthesize_image
+from worker.stages.sky import Config, detect_sky
+
+SKY_BLUE = (120, 170, 230)
+FACADE = (150, 110, 80)
+
+
+def street(with_sky: bool):
+    """90×120 image, 10-px blocks (9 rows × 12 cols). With sky: the top 3 block rows are sky except a
+    façade column (cols 0–2) reaching the top; a blue window on the façade (depthless, not sky)."""
+    sp = block_superpixels(90, 120, 10)
+    rng = np.random.default_rng(3)
+    img = np.empty((90, 120, 3), np.uint8)
+    img[:] = FACADE
+    row = np.arange(sp.count) // 12
+    col = np.arange(sp.count) % 12
+    truth = np.zeros((90, 120), bool)
+    if with_sky:
+        truth[:30, 30:] = True
+    img[truth] = SKY_BLUE
+    img[60:70, 90:100] = SKY_BLUE  # window: sky-coloured, depthless, not touching the top
+    img = np.clip(img + rng.normal(0, 4, img.shape), 0, 255).astype(np.uint8)
+    window = 6 * 12 + 9
+    known = [int(s) for s in range(sp.count)
+             if not (with_sky and row[s] < 3 and col[s] >= 3) and s != window]
+    samples = samples_in(sp, known, lambda s, x, y: 8.0 + 0.01 * x, per_sp=5)
+    return img, sp, samples, truth
+
+
+def test_sky_found_where_depthless_superpixels_touch_the_top():
+    img, sp, samples, truth = street(with_sky=True)
+    res = detect_sky(img, sp, samples, Config())
+    assert res.ran, res.reason
+    assert res.mask is not None and res.mask.shape == truth.shape
+    assert res.mask[truth].mean() >= 0.9
+    assert res.mask[~truth].mean() <= 0.02
+    assert not res.mask[60:70, 90:100].any()  # the blue window stays non-sky
+    assert 8.0 < res.sky_depth <= 8.0 + 0.01 * 120
+
+
+def test_full_resolution_cut_agrees_with_reduced():
+    img, sp, samples, truth = street(with_sky=True)
+    res = detect_sky(img, sp, samples, Config(work_width=10_000))
+    assert res.ran and res.mask is not None
+    assert res.mask[truth].mean() >= 0.95 and res.mask[~truth].mean() <= 0.01
+
+
+def test_no_sky_stage_when_the_top_border_is_reconstructed():
+    img, sp, samples, _ = street(with_sky=False)
+    res = detect_sky(img, sp, samples, Config())
+    assert not res.ran
+    assert res.mask is None
+    assert res.reason == "no depthless superpixel touches the top border"
+
+
+def test_a_sliver_of_depthless_top_border_is_not_sky():
+    img, sp, samples, _ = street(with_sky=False)
+    keep = ~((samples.xy[:, 1] < 10) & (samples.xy[:, 0] >= 110))  # one top block loses its samples
+    samples.xy, samples.depth = samples.xy[keep], samples.depth[keep]
+    samples.source, samples.point_id = samples.source[keep], samples.point_id[keep]
+    res = detect_sky(img, sp, samples, Config(min_top_border_fraction=0.1))
+    assert not res.ran and "8.3 % of the top border" in res.reason
+
+
+def test_unregistered_image_says_why():
+    img, sp, samples, _ = street(with_sky=True)
+    none = samples_in(sp, [], lambda s, x, y: 1.0)
+    res = detect_sky(img, sp, none, Config())
+    assert not res.ran and "no depth samples" in res.reason
+
+
+def test_synthesis_puts_sky_behind_the_scene():
+    img, sp, samples, truth = street(with_sky=True)
+    res = detect_sky(img, sp, samples, Config())
+    syn, stats = synthesize_image(img, sp, samples, SynthConfig(), sky_mask=res.mask, sky_depth=res.sky_depth)
+    sky_sp = np.flatnonzero(syn.sp_flags & SP_SKY)
+    assert sky_sp.size == 27  # 3 rows × 9 columns of blocks
+    d = syn.samples.depth[syn.samples.source == SOURCE_SKY]
+    assert d.size == 12 * 27 and np.all(d == np.float32(res.sky_depth))

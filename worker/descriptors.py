@@ -1,0 +1,66 @@
+"""Superpixel colour descriptors: concatenated Lab histograms and the χ² distance between them.
+
+A descriptor is the L, a and b histograms of a superpixel's pixels (`bins` bins each, OpenCV's 8-bit
+Lab: every channel spans 0..255), concatenated into a (3·bins,) vector. Each channel's histogram is
+normalised to sum 1/3, so a whole descriptor sums to 1 and the χ² distance lies in [0, 1]:
+
+    χ²(h, g) = ½ Σ_k (h_k − g_k)² / (h_k + g_k)      (terms with h_k + g_k = 0 count 0)
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+FloatArray = NDArray[np.float64]
+
+
+def lab_histograms(image_rgb: NDArray[np.uint8], labels: NDArray[np.int32], bins: int,
+                   count: int | None = None) -> FloatArray:
+    """(S, 3·bins) normalised Lab histograms of the superpixels of `labels` ((H, W) ids in [0, S)).
+
+    `image_rgb` is (H, W, 3) uint8 RGB. A superpixel with no pixel gets an all-zero row.
+    `count` forces S (default labels.max() + 1).
+    """
+    if image_rgb.shape[:2] != labels.shape:
+        raise ValueError(f"image {image_rgb.shape[:2]} and labels {labels.shape} differ in size")
+    if not 1 <= bins <= 256:
+        raise ValueError(f"bins must be in 1..256, got {bins}")
+    n = int(labels.max()) + 1 if count is None else count
+    if labels.size == 0 or n == 0:
+        return np.zeros((n, 3 * bins))
+    lab = cv2.cvtColor(np.ascontiguousarray(image_rgb), cv2.COLOR_RGB2LAB).reshape(-1, 3)
+    lab_bin = (lab.astype(np.int64) * bins) >> 8  # 0..bins-1
+    flat = labels.reshape(-1).astype(np.int64)
+    hist = np.empty((n, 3 * bins))
+    for c in range(3):
+        h = np.bincount(flat * bins + lab_bin[:, c], minlength=n * bins).reshape(n, bins)
+        hist[:, c * bins:(c + 1) * bins] = h
+    area = np.bincount(flat, minlength=n).astype(np.float64)
+    hist /= np.maximum(3.0 * area, 1.0)[:, None]
+    return hist
+
+
+def chi2_pairs(a: FloatArray, b: FloatArray) -> FloatArray:
+    """Row-wise χ² distance of two (E, D) descriptor arrays → (E,)."""
+    s = a + b
+    d = a - b
+    with np.errstate(divide="ignore", invalid="ignore"):
+        q = np.where(s > 0, d * d / np.where(s > 0, s, 1.0), 0.0)
+    return 0.5 * q.sum(axis=-1)
+
+
+def chi2_matrix(a: FloatArray, b: FloatArray, max_elements: int = 1 << 22) -> FloatArray:
+    """All-pairs χ² distance of (T, D) and (S, D) descriptors → (T, S), by broadcasting in row chunks
+    of at most `max_elements` T·S·D entries (bounded memory)."""
+    t, dim = a.shape
+    s = b.shape[0]
+    out = np.empty((t, s))
+    if t == 0 or s == 0:
+        return out
+    step = max(1, max_elements // max(s * dim, 1))
+    for i in range(0, t, step):
+        ai = a[i:i + step, None, :]
+        out[i:i + step] = chi2_pairs(ai, b[None, :, :])
+    return out

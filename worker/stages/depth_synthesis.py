@@ -1,0 +1,422 @@
+"""depth_synthesis: plausible depth samples for superpixels the reconstruction missed (thesis §4.3).
+
+Per image:
+1. *targets* are superpixels whose reconstructed samples cover fewer than `target_fraction` of their
+   pixels (distinct pixels / area); superpixels the sky stage labelled sky get far depth instead and
+   are not targets;
+2. each superpixel gets a Lab-histogram descriptor (worker.descriptors); the `candidates` superpixels
+   with depth most similar to a target (χ²) are its candidates;
+3. on the superpixel adjacency graph with edge length = χ² of the two descriptors, the `sources`
+   candidates with the least path cost from the target (Dijkstra) are its sources;
+4. the depth histogram of the sources' samples (log-depth bins `depth_bin_width` wide) is accepted when
+   its significant bins (≥ `peak_min_fraction` of the highest bin) form one contiguous run — one peak,
+   or two peaks that touch; otherwise the target waits for the next iteration, in which the targets
+   filled so far are sources too; when an iteration fills nothing the rest are holes;
+5. an accepted target gets `samples_per_target` samples at random pixels (seeded), with inverse depth
+   Σ P(d_y)‖x−y‖⁻² d_y⁻¹ / Σ P(d_y)‖x−y‖⁻² over the sources' samples y, P = the normalised histogram
+   value of y's bin.
+
+Every iteration tests the pending targets against the sources as they were when it began, so the
+result does not depend on the order of the targets. `naive_fill` is the comparison baseline.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import dijkstra
+
+from worker.artifacts import (
+    SOURCE_SKY,
+    SOURCE_SYNTH,
+    SP_FILLED,
+    SP_HOLE,
+    SP_SKY,
+    SP_TARGET,
+    SP_UNUSABLE,
+    Calibration,
+    DepthSamples,
+    ImageSamples,
+    ImageSuperpixels,
+    ImageSynthesis,
+    Ingested,
+    SkyResult,
+    Superpixels,
+    Synthesis,
+)
+from worker.descriptors import chi2_matrix, chi2_pairs, lab_histograms
+from worker.pipeline import Stage
+
+log = logging.getLogger(__name__)
+
+IntArray = NDArray[np.int64]
+FloatArray = NDArray[np.float64]
+
+
+@dataclass
+class Config:
+    target_fraction: float = 0.005
+    """A superpixel is a target when its reconstructed samples cover fewer than this fraction of its
+    pixels (distinct pixels holding a sample / area)."""
+    histogram_bins: int = 16
+    """Bins per Lab channel of the colour descriptor (3× this many values per superpixel)."""
+    candidates: int = 40
+    """How many most-similar (χ²) superpixels with depth a target considers."""
+    sources: int = 3
+    """How many candidates with the least path cost on the adjacency graph give the depth."""
+    samples_per_target: int = 12
+    """Synthesized samples added at random pixels of each filled target (fewer if it is smaller)."""
+    depth_bin_width: float = 0.05
+    """Width of the depth-histogram bins in natural-log depth (0.05 ≈ 5 % of the depth)."""
+    peak_min_fraction: float = 0.1
+    """A depth-histogram bin is significant when it holds at least this fraction of the highest bin."""
+    max_iterations: int = 50
+    """Upper bound on fill iterations (it stops earlier as soon as an iteration fills nothing)."""
+    path_limit: float = 0.0
+    """Dijkstra stops at this path cost (χ² units); 0 = no limit."""
+    min_pixel_distance: float = 0.5
+    """‖x−y‖ is clamped below at this many pixels in the interpolation weights (a sample on the pixel)."""
+    seed: int = 0
+    """Seed of the random pixel choice (the image index is mixed in): builds are deterministic."""
+
+
+# --- small vectorised helpers --------------------------------------------------------------------
+
+
+def _csr(groups: IntArray, count: int) -> tuple[IntArray, IntArray]:
+    """Order and (count+1,) offsets grouping items by `groups` (stable)."""
+    order = np.argsort(groups, kind="stable")
+    offsets = np.zeros(count + 1, dtype=np.int64)
+    np.cumsum(np.bincount(groups, minlength=count), out=offsets[1:])
+    return order, offsets
+
+
+def random_members(items: IntArray, groups: IntArray, n: int,
+                   rng: np.random.Generator) -> tuple[IntArray, IntArray]:
+    """Up to `n` items of each group, drawn at random without replacement → (items, groups), grouped."""
+    if items.size == 0 or n <= 0:
+        return items[:0], groups[:0]
+    order = np.lexsort((rng.random(items.size), groups))
+    g = groups[order]
+    first = np.r_[True, g[1:] != g[:-1]]
+    start = np.maximum.accumulate(np.where(first, np.arange(g.size), 0))
+    keep = (np.arange(g.size) - start) < n
+    return items[order][keep], g[keep]
+
+
+def sample_pixels(samples: ImageSamples, shape: tuple[int, int]) -> tuple[IntArray, NDArray[np.bool_]]:
+    """Linear pixel index of each sample (rounded to the nearest pixel centre) and whether it is usable
+    (inside the image, finite positive depth)."""
+    h, w = shape
+    xy = np.asarray(samples.xy, dtype=np.float64).reshape(-1, 2)
+    depth = np.asarray(samples.depth, dtype=np.float64)
+    with np.errstate(invalid="ignore"):
+        px = np.rint(xy[:, 0])
+        py = np.rint(xy[:, 1])
+        ok = np.isfinite(px) & np.isfinite(py) & np.isfinite(depth) & (depth > 0)
+        ok &= (px >= 0) & (px < w) & (py >= 0) & (py < h)
+    pix = np.where(ok, np.nan_to_num(py) * w + np.nan_to_num(px), 0).astype(np.int64)
+    return pix, ok
+
+
+def target_mask(labels: NDArray[np.int32], samples: ImageSamples, fraction: float,
+                count: int | None = None) -> NDArray[np.bool_]:
+    """(S,) True for superpixels whose samples cover fewer than `fraction` of their pixels."""
+    n = int(labels.max()) + 1 if count is None else count
+    pix, ok = sample_pixels(samples, labels.shape)
+    covered = np.unique(pix[ok])
+    distinct = np.bincount(labels.reshape(-1)[covered], minlength=n)
+    area = np.bincount(labels.reshape(-1), minlength=n)
+    return (distinct < fraction * area) & (area > 0)
+
+
+def depth_histogram_test(depth: FloatArray, bin_width: float,
+                         min_fraction: float) -> tuple[bool, FloatArray]:
+    """Peak test of a set of depths (metres, > 0) and P per depth.
+
+    Bins are `bin_width` wide in log depth, starting at the smallest depth. Significant bins hold at
+    least `min_fraction` of the highest bin's count; a *peak* is a maximal run of consecutive
+    significant bins. Accepted iff there is exactly one peak (which covers a single peak and two
+    contiguous peaks). P of a depth = its bin's count / number of depths (the normalised histogram).
+    """
+    if depth.size == 0:
+        return False, depth
+    ld = np.log(depth)
+    b = np.floor((ld - ld.min()) / bin_width).astype(np.int64)
+    counts = np.bincount(b)
+    sig = np.flatnonzero(counts >= min_fraction * counts.max())
+    ok = bool(sig[-1] - sig[0] + 1 == sig.size)
+    return ok, counts[b] / depth.size
+
+
+def interpolate_inverse_depth(x: FloatArray, y: FloatArray, depth: FloatArray, p: FloatArray,
+                              min_distance: float) -> FloatArray:
+    """Depth at pixels x (n, 2) from samples at y (m, 2) with depths (m,) and weights P (m,):
+    1/D[x] = Σ P ‖x−y‖⁻² / D[y] / Σ P ‖x−y‖⁻², distances clamped at `min_distance` px."""
+    d2 = ((x[:, None, :] - y[None, :, :]) ** 2).sum(axis=-1)
+    w = p[None, :] / np.maximum(d2, min_distance * min_distance)
+    inv = (w @ (1.0 / depth)) / np.maximum(w.sum(axis=1), 1e-300)
+    return 1.0 / inv
+
+
+# --- the algorithm -------------------------------------------------------------------------------
+
+
+@dataclass
+class _Sources:
+    """Depth samples usable as sources, grouped by superpixel (rebuilt after each iteration)."""
+
+    xy: FloatArray
+    depth: FloatArray
+    sp: IntArray
+
+    def grouped(self, count: int) -> tuple[FloatArray, FloatArray, IntArray]:
+        order, offsets = _csr(self.sp, count)
+        return self.xy[order], self.depth[order], offsets
+
+
+def synthesize_image(image: NDArray[np.uint8], sp: ImageSuperpixels, samples: ImageSamples,
+                     config: Config, sky_mask: NDArray[np.bool_] | None = None,
+                     sky_depth: float = float("nan"), seed: int | tuple[int, ...] = 0,
+                     ) -> tuple[ImageSynthesis, dict[str, float]]:
+    """Depth synthesis for one image → (ImageSynthesis, stats). See the module docstring."""
+    t0 = time.perf_counter()
+    labels = sp.labels
+    h, w = labels.shape
+    n = sp.count
+    rng = np.random.default_rng(seed)
+    flat_labels = labels.reshape(-1).astype(np.int64)
+    area = np.bincount(flat_labels, minlength=n)
+    pix, ok = sample_pixels(samples, (h, w))
+    sample_sp = np.where(ok, flat_labels[pix], -1)
+
+    flags = np.zeros(n, dtype=np.uint8)
+    target = target_mask(labels, samples, config.target_fraction, n)
+
+    # Sky: majority-sky targets get far depth and are not targets any more.
+    sky_xy = np.zeros((0, 2))
+    sky_d = np.zeros(0)
+    sky_sp = np.zeros(0, dtype=np.int64)
+    if sky_mask is not None and sky_mask.any() and math.isfinite(sky_depth) and sky_depth > 0:
+        sky_count = np.bincount(flat_labels[sky_mask.reshape(-1)], minlength=n)
+        is_sky = target & (sky_count > 0.5 * area)
+        flags[is_sky] |= SP_SKY
+        target &= ~is_sky
+        cand = np.flatnonzero(sky_mask.reshape(-1) & is_sky[flat_labels])
+        picked, sky_sp = random_members(cand, flat_labels[cand], config.samples_per_target, rng)
+        sky_xy = np.stack([picked % w, picked // w], axis=1).astype(np.float64)
+        sky_d = np.full(picked.size, sky_depth)
+    flags[target] |= SP_TARGET
+
+    # Source samples: reconstructed samples of non-targets, plus sky samples.
+    src_ok = ok & (sample_sp >= 0)
+    src_ok[src_ok] &= ~target[sample_sp[src_ok]]
+    xy_all = np.asarray(samples.xy, dtype=np.float64).reshape(-1, 2)
+    sources = _Sources(
+        xy=np.concatenate([xy_all[src_ok], sky_xy]),
+        depth=np.concatenate([np.asarray(samples.depth, dtype=np.float64)[src_ok], sky_d]),
+        sp=np.concatenate([sample_sp[src_ok], sky_sp]),
+    )
+    has_depth = np.bincount(sources.sp, minlength=n) > 0
+
+    targets = np.flatnonzero(target)
+    # Random pixels of each target, chosen once (deterministic for the seed).
+    tgt_pix_all = np.flatnonzero(target[flat_labels])
+    tgt_pix, tgt_grp = random_members(tgt_pix_all, flat_labels[tgt_pix_all], config.samples_per_target, rng)
+    tgt_order, tgt_off = _csr(tgt_grp, n)
+    tgt_pix = tgt_pix[tgt_order]
+
+    filled = np.zeros(n, dtype=bool)
+    synth_xy: list[FloatArray] = []
+    synth_d: list[FloatArray] = []
+    iterations = 0
+    if targets.size and has_depth.any():
+        hist = lab_histograms(image, labels, config.histogram_bins, n)
+        adj = np.asarray(sp.adjacency, dtype=np.int64).reshape(-1, 2)
+        # +tiny: identical neighbours still count as connected (csgraph drops explicit zeros).
+        length = chi2_pairs(hist[adj[:, 0]], hist[adj[:, 1]]) + 1e-12
+        graph = coo_matrix((length, (adj[:, 0], adj[:, 1])), shape=(n, n)).tocsr()
+        limit = config.path_limit if config.path_limit > 0 else np.inf
+        path = dijkstra(graph, directed=False, indices=targets, limit=limit)  # (T, S)
+        similarity = chi2_matrix(hist[targets], hist)  # (T, S)
+        pending = np.ones(targets.size, dtype=bool)
+        last_choice = np.full((targets.size, config.sources), -1, dtype=np.int64)
+        for iterations in range(1, config.max_iterations + 1):  # noqa: B007 (reported in stats)
+            rows = np.flatnonzero(pending)
+            choice = _choose_sources(similarity[rows], path[rows], has_depth, config)
+            changed = (choice != last_choice[rows]).any(axis=1) & (choice >= 0).any(axis=1)
+            last_choice[rows] = choice
+            s_xy, s_d, s_off = sources.grouped(n)
+            new_xy: list[FloatArray] = []
+            new_d: list[FloatArray] = []
+            new_sp: list[IntArray] = []
+            for r, ch in zip(rows[changed], choice[changed], strict=True):
+                idx = np.concatenate([np.arange(s_off[c], s_off[c + 1]) for c in ch if c >= 0])
+                accepted, p = depth_histogram_test(s_d[idx], config.depth_bin_width, config.peak_min_fraction)
+                if not accepted:
+                    continue
+                t = targets[r]
+                px = tgt_pix[tgt_off[t]:tgt_off[t + 1]]
+                x = np.stack([px % w, px // w], axis=1).astype(np.float64)
+                d = interpolate_inverse_depth(x, s_xy[idx], s_d[idx], p, config.min_pixel_distance)
+                new_xy.append(x)
+                new_d.append(d)
+                new_sp.append(np.full(px.size, t, dtype=np.int64))
+                pending[r] = False
+                filled[t] = True
+            if not new_d:
+                break
+            synth_xy.extend(new_xy)
+            synth_d.extend(new_d)
+            sources = _Sources(np.concatenate([sources.xy, *new_xy]), np.concatenate([sources.depth, *new_d]),
+                               np.concatenate([sources.sp, *new_sp]))
+            has_depth[np.concatenate(new_sp)] = True
+            if not pending.any():
+                break
+
+    hole = target & ~filled
+    flags[filled] |= SP_FILLED
+    flags[hole] |= SP_HOLE
+    out_xy = np.concatenate([xy_all, sky_xy, *synth_xy])
+    out_d = np.concatenate([np.asarray(samples.depth, dtype=np.float64), sky_d, *synth_d])
+    n_synth = out_d.size - len(samples.depth) - sky_d.size
+    out = ImageSamples(
+        xy=out_xy.astype(np.float32),
+        depth=out_d.astype(np.float32),
+        source=np.concatenate([np.asarray(samples.source, dtype=np.uint8),
+                               np.full(sky_d.size, SOURCE_SKY, np.uint8),
+                               np.full(n_synth, SOURCE_SYNTH, np.uint8)]),
+        point_id=np.concatenate([np.asarray(samples.point_id, dtype=np.int64),
+                                 np.full(sky_d.size + n_synth, -1, np.int64)]),
+    )
+    # Unusable: no sample at all after synthesis, and every hole (its depth is not trusted).
+    out_pix, out_ok = sample_pixels(out, (h, w))
+    with_sample = np.bincount(flat_labels[out_pix[out_ok]], minlength=n) > 0
+    flags[~with_sample | hole] |= SP_UNUSABLE
+    flags[area == 0] |= SP_UNUSABLE
+
+    n_targets = int(targets.size)
+    stats = {
+        "superpixels": float(n),
+        "targets": float(n_targets),
+        "filled": float(filled.sum()),
+        "holes": float(hole.sum()),
+        "sky_superpixels": float((flags & SP_SKY > 0).sum()),
+        "unusable": float((flags & SP_UNUSABLE > 0).sum()),
+        "synthesized_samples": float(n_synth),
+        "iterations": float(iterations),
+        "filled_fraction": float(filled.sum() / n_targets) if n_targets else 1.0,
+        "time_s": time.perf_counter() - t0,
+    }
+    return ImageSynthesis(sp_flags=flags, samples=out, sky_mask=sky_mask), stats
+
+
+def _choose_sources(similarity: FloatArray, path: FloatArray, has_depth: NDArray[np.bool_],
+                    config: Config) -> IntArray:
+    """(R, sources) source superpixels per target row: among the `candidates` most similar superpixels
+    with depth, those with the least path cost; −1 where fewer reachable candidates exist."""
+    r, n = similarity.shape
+    out = np.full((r, config.sources), -1, dtype=np.int64)
+    n_depth = int(has_depth.sum())
+    if r == 0 or n_depth == 0:
+        return out
+    sim = np.where(has_depth[None, :], similarity, np.inf)
+    k = min(config.candidates, n_depth)
+    cand = np.argpartition(sim, k - 1, axis=1)[:, :k] if k < n else np.argsort(sim, axis=1)[:, :k]
+    cost = np.take_along_axis(path, cand, axis=1)
+    cost = np.where(np.isfinite(np.take_along_axis(sim, cand, axis=1)), cost, np.inf)
+    m = min(config.sources, k)
+    best = np.argsort(cost, axis=1, kind="stable")[:, :m]
+    chosen = np.take_along_axis(cand, best, axis=1)
+    reachable = np.isfinite(np.take_along_axis(cost, best, axis=1))
+    out[:, :m] = np.where(reachable, chosen, -1)
+    return out
+
+
+def naive_fill(sp: ImageSuperpixels, samples: ImageSamples, target_fraction: float = 0.005,
+               max_rounds: int = 1000) -> FloatArray:
+    """Comparison baseline: each target takes the median of the median depths of its adjacent
+    superpixels with depth; rounds repeat so targets with only target neighbours take from targets
+    filled in the round before. → (S,) depth per superpixel (median of its own samples for
+    non-targets), NaN where nothing reached."""
+    n = sp.count
+    labels = sp.labels
+    target = target_mask(labels, samples, target_fraction, n)
+    pix, ok = sample_pixels(samples, labels.shape)
+    s_sp = labels.reshape(-1)[pix[ok]].astype(np.int64)
+    s_d = np.asarray(samples.depth, dtype=np.float64)[ok]
+    keep = ~target[s_sp]
+    depth = _group_median(s_sp[keep], s_d[keep], n)
+    adj = np.asarray(sp.adjacency, dtype=np.int64).reshape(-1, 2)
+    both = np.concatenate([adj, adj[:, ::-1]])  # (a, b): a may take from b
+    for _ in range(max_rounds):
+        todo = target & np.isnan(depth)
+        use = todo[both[:, 0]] & ~np.isnan(depth[both[:, 1]])
+        if not use.any():
+            break
+        new = _group_median(both[use, 0], depth[both[use, 1]], n)
+        depth = np.where(todo & ~np.isnan(new), new, depth)
+    return depth
+
+
+def _group_median(groups: IntArray, values: FloatArray, count: int) -> FloatArray:
+    """(count,) median of `values` per group id (NaN for empty groups), vectorised by sorting."""
+    out = np.full(count, np.nan)
+    if groups.size == 0:
+        return out
+    order = np.lexsort((values, groups))
+    g = groups[order]
+    v = values[order]
+    start = np.searchsorted(g, np.arange(count), side="left")
+    end = np.searchsorted(g, np.arange(count), side="right")
+    nonempty = end > start
+    lo = (start + (end - start - 1) // 2)[nonempty]
+    hi = (start + (end - start) // 2)[nonempty]
+    out[nonempty] = 0.5 * (v[lo] + v[hi])
+    return out
+
+
+# --- stage ---------------------------------------------------------------------------------------
+
+
+def _count(ingest: Ingested, **_: Any) -> int:
+    return len(ingest.images)
+
+
+def _per_image(config: Config, i: int, ingest: Ingested, calibrate: Calibration, depth_samples: DepthSamples,
+               superpixels: Superpixels, sky: SkyResult) -> tuple[ImageSynthesis, dict[str, float]]:
+    sky_mask = sky.masks[i] if sky.ran[i] else None
+    result, stats = synthesize_image(ingest.images[i], superpixels.images[i], depth_samples.images[i], config,
+                                     sky_mask=sky_mask, sky_depth=sky.sky_depth[i], seed=(config.seed, i))
+    if calibrate.cameras[i] is None:
+        log.info("image %s: unregistered, nothing to synthesize from", ingest.names[i])
+    log.info("depth synthesis %s: %d/%d targets filled, %d holes, %.2f s", ingest.names[i],
+             stats["filled"], stats["targets"], stats["holes"], stats["time_s"])
+    return result, stats
+
+
+def _merge(config: Config, parts: list[tuple[ImageSynthesis, dict[str, float]]], **_: Any) -> Synthesis:
+    images = [p[0] for p in parts]
+    per = [p[1] for p in parts]
+    totals = {k: float(sum(s[k] for s in per)) for k in ("targets", "filled", "holes", "sky_superpixels",
+                                                         "unusable", "synthesized_samples")}
+    totals["filled_fraction"] = totals["filled"] / totals["targets"] if totals["targets"] else 1.0
+    times = [s["time_s"] for s in per]
+    totals["time_per_image_median_s"] = float(np.median(times)) if times else 0.0
+    totals["time_per_image_max_s"] = float(max(times)) if times else 0.0
+    totals["time_total_s"] = float(sum(times))
+    totals["iterations_max"] = float(max((s["iterations"] for s in per), default=0.0))
+    return Synthesis(images=images, stats=totals)
+
+
+def stage(config: Config) -> Stage:
+    return Stage(name="depth_synthesis", config=config,
+                 deps=("ingest", "calibrate", "depth_samples", "superpixels", "sky"),
+                 per_image=_per_image, merge=_merge, count=_count, version="1")
