@@ -27,8 +27,13 @@ def package_scene_depth(package: Package) -> float:
     return float(np.median(alld)) if len(alld) else 1.0
 
 
-def selection_penalties(centers: NDArray[np.float64], forwards: NDArray[np.float64], camera: Camera,
-                        orientation_weight: float, scene_depth: float) -> NDArray[np.float64]:
+def selection_penalties(
+    centers: NDArray[np.float64],
+    forwards: NDArray[np.float64],
+    camera: Camera,
+    orientation_weight: float,
+    scene_depth: float,
+) -> NDArray[np.float64]:
     """(N,) penalties of the input cameras (centres and unit viewing directions, (N,3) each)."""
     dist = np.linalg.norm(centers - camera.center[None, :], axis=1)
     cosang = np.clip(forwards @ camera.forward, -1.0, 1.0)
@@ -47,8 +52,9 @@ class CameraSelector:
 
     def penalties(self, camera: Camera) -> NDArray[np.float64]:
         """(N,) selection penalty of every input camera for `camera`."""
-        return selection_penalties(self.centers, self.forwards, camera, self.orientation_weight,
-                                   self.scene_depth)
+        return selection_penalties(
+            self.centers, self.forwards, camera, self.orientation_weight, self.scene_depth
+        )
 
     def select(self, camera: Camera, exclude: frozenset[int] = frozenset(), k: int = 4) -> list[int]:
         """Indices of the `k` lowest-penalty input images not in `exclude`, best first."""

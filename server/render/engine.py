@@ -181,8 +181,9 @@ class RendererState:
         self.gl: Any = None
         """GL backend: `server.render.gl.resources.GLResources` (set by create_renderer)."""
 
-    def select_cameras(self, camera: Camera, exclude: frozenset[int] = frozenset(),
-                       k: int | None = None) -> list[int]:
+    def select_cameras(
+        self, camera: Camera, exclude: frozenset[int] = frozenset(), k: int | None = None
+    ) -> list[int]:
         """The `k` (default config.n_cameras) input images nearest `camera`, best first."""
         return self.selector.select(camera, exclude, self.config.n_cameras if k is None else k)
 
@@ -190,8 +191,15 @@ class RendererState:
 def black_frame(camera: Camera, mode: str, backend: str, error: str | None = None) -> Frame:
     """A black frame of the camera's size with the standard stats (error set when given)."""
     rgb = np.zeros((int(camera.height), int(camera.width), 3), np.uint8)
-    stats: dict[str, Any] = {"timings_ms": {}, "hole_fraction": 1.0, "holes_ran": False,
-                             "cameras_used": [], "mode": mode, "backend": backend, "n_triangles": 0}
+    stats: dict[str, Any] = {
+        "timings_ms": {},
+        "hole_fraction": 1.0,
+        "holes_ran": False,
+        "cameras_used": [],
+        "mode": mode,
+        "backend": backend,
+        "n_triangles": 0,
+    }
     if error is not None:
         stats["error"] = error
     return Frame(rgb=rgb, stats=stats)
@@ -215,8 +223,12 @@ class EngineRenderer:
         fn = mode_function(request.mode, backend)
         if fn is None:
             known = sorted(m for m in MODES if mode_function(m, backend) is not None)
-            return black_frame(request.camera, request.mode, backend,
-                               f"unknown mode {request.mode!r} for backend {backend!r}; known: {known}")
+            return black_frame(
+                request.camera,
+                request.mode,
+                backend,
+                f"unknown mode {request.mode!r} for backend {backend!r}; known: {known}",
+            )
         try:
             if backend == "gl":
                 from server.render.gl.context import gl_lock

@@ -1,0 +1,240 @@
+"""Pass 1, CPU part shared by both backends: per-frame local warps of every superpixel.
+
+For each input image the static data (`ImageGeometry`: the block-diagonal warp operator as one sparse
+matrix, the grid triangles, rest vertex positions = texture coordinates, the soft-matte extension map)
+is built once; per frame `warp_image` reprojects the operator samples into the novel view
+(back-project with the input camera at the sample depth → project with the novel camera) and computes
+all warped vertices with one sparse product ṽ = W·q (complex x + i·y pixels). Superpixels with a
+sample behind or within `near` of the novel camera plane, or with non-finite / huge warped vertices,
+are dropped. Each kept superpixel is depth-tested at a constant: the novel-view depth of its median
+depth point (its centroid back-projected at its median depth).
+
+Grid layout (proto.package / worker.artifacts.ImageWarp): superpixel s has nx·ny vertices, row-major,
+vertex (ix, iy) at rest position grid_origin[s] + cell_size·(ix, iy); each cell gives the triangles
+(a, b, d) and (a, d, c) with a = (ix, iy), b = (ix+1, iy), c = (ix, iy+1), d = (ix+1, iy+1).
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+from numpy.typing import NDArray
+
+from proto.cameras import Camera
+from proto.package import SP_FILLED, SP_HOLE, SP_UNUSABLE, PackageImage
+
+log = logging.getLogger(__name__)
+
+NO_LABEL = -1
+
+
+@dataclass
+class ImageGeometry:
+    """Static per-image data of the warp pass (built once per renderer)."""
+
+    n_superpixels: int
+    W: sp.csr_matrix
+    """(V, Q) complex64 block-diagonal operator: warped vertices = W @ q."""
+    op_world: NDArray[np.float64]
+    """(Q, 3) world points of the operator samples (sample pixel back-projected at its depth)."""
+    op_sp: NDArray[np.int32]
+    """(Q,) superpixel of each operator sample."""
+    rest: NDArray[np.float32]
+    """(V, 2) rest vertex positions in the input photo (pixels) = texture coordinates."""
+    vertex_sp: NDArray[np.int32]
+    """(V,) superpixel of each vertex."""
+    triangles: NDArray[np.int32]
+    """(T, 3) vertex indices."""
+    triangle_sp: NDArray[np.int32]
+    """(T,) superpixel of each triangle."""
+    usable: NDArray[np.bool_]
+    """(S,) superpixel has a grid, an operator block and a positive median depth."""
+    synthesized: NDArray[np.bool_]
+    """(S,) depth came from depth synthesis (SP_FILLED)."""
+    correspondence: NDArray[np.bool_]
+    """(S,) shares a reconstructed point with another image's superpixel."""
+    center_world: NDArray[np.float64]
+    """(S, 3) centroid back-projected at the median depth (the superpixel's depth-test point)."""
+    ext: NDArray[np.int32]
+    """(H, W, 4) per source pixel: up to 4 other superpixels whose soft matte covers it (−1 = none)."""
+
+
+@dataclass
+class WarpedImage:
+    """One frame's warp of one input image."""
+
+    positions: NDArray[np.float32]
+    """(V, 2) warped vertex positions, novel-view pixels (0 for dropped superpixels)."""
+    vertex_depth: NDArray[np.float32]
+    """(V,) novel-view depth of the vertex's superpixel; −1 where the superpixel is dropped."""
+    keep: NDArray[np.bool_]
+    """(S,) superpixels drawn this frame."""
+    sp_depth: NDArray[np.float64]
+    """(S,) novel-view depth of each superpixel's median depth point."""
+    n_triangles: int
+
+
+def build_geometry(
+    image: PackageImage, matte_radius: int = 2, matte_tolerance: float = 0.05
+) -> ImageGeometry:
+    """Static warp data of one image; inconsistent superpixel blocks are marked unusable (logged)."""
+    S = image.n_superpixels
+    gshape = np.asarray(image.grid_shape, np.int64).reshape(S, 2)
+    v_off = np.asarray(image.vertex_offset, np.int64)
+    s_off = np.asarray(image.sample_offset, np.int64)
+    o_off = np.asarray(image.operator_offset, np.int64)
+    n_v = np.diff(v_off)
+    n_s = np.diff(s_off)
+    n_o = np.diff(o_off)
+    depth = np.asarray(image.sp_median_depth, np.float64)
+    flags = np.asarray(image.sp_flags, np.uint8)
+    nx, ny = gshape[:, 0], gshape[:, 1]
+    consistent = (n_v == nx * ny) & (n_o == n_v * n_s)
+    if not np.all(consistent[n_v > 0]):
+        log.warning(
+            "image %s: %d superpixels with inconsistent warp blocks are not drawn",
+            image.name,
+            int(np.sum(~consistent & (n_v > 0))),
+        )
+    usable = (
+        consistent
+        & (nx >= 2)
+        & (ny >= 2)
+        & (n_s > 0)
+        & np.isfinite(depth)
+        & (depth > 0)
+        & ((flags & (SP_UNUSABLE | SP_HOLE)) == 0)
+    )
+
+    # block-diagonal sparse operator: entry e of block s is row k // n_s, column k % n_s (k = e − start)
+    ops = np.asarray(image.operators, np.complex64)
+    sizes = np.where(usable, n_o, 0)
+    blk = np.repeat(np.arange(S), sizes)
+    starts = np.repeat(o_off[:-1], sizes)
+    k = np.arange(int(sizes.sum())) - np.repeat(np.cumsum(sizes) - sizes, sizes)
+    entry = starts + k
+    ns_e = np.maximum(n_s[blk], 1)
+    rows = v_off[:-1][blk] + k // ns_e
+    cols = s_off[:-1][blk] + k % ns_e
+    V, Q = int(v_off[-1]), int(s_off[-1])
+    vals = ops[entry] if len(entry) else np.zeros(0, np.complex64)
+    W = sp.csr_matrix((vals, (rows, cols)), shape=(V, Q), dtype=np.complex64)
+
+    sidx = np.asarray(image.sample_index, np.int64)
+    xy = np.asarray(image.sample_xy, np.float64)[sidx]
+    z = np.asarray(image.sample_depth, np.float64)[sidx]
+    op_world = image.camera.backproject(xy, z) if len(sidx) else np.zeros((0, 3))
+    op_sp = np.repeat(np.arange(S, dtype=np.int32), n_s)
+    vertex_sp = np.repeat(np.arange(S, dtype=np.int32), n_v)
+
+    # rest vertex positions and triangles
+    local = np.arange(V) - np.repeat(v_off[:-1], n_v)
+    nxv = np.maximum(np.repeat(nx, n_v), 1)
+    origin = np.asarray(image.grid_origin, np.float64).reshape(S, 2)
+    rest = (origin[vertex_sp] + image.cell_size * np.column_stack([local % nxv, local // nxv])).astype(
+        np.float32
+    )
+    n_cells = np.where(usable, np.maximum(nx - 1, 0) * np.maximum(ny - 1, 0), 0)
+    cell_sp = np.repeat(np.arange(S), n_cells)
+    c = np.arange(int(n_cells.sum())) - np.repeat(np.cumsum(n_cells) - n_cells, n_cells)
+    cx, cy = c % np.maximum(nx[cell_sp] - 1, 1), c // np.maximum(nx[cell_sp] - 1, 1)
+    a = v_off[:-1][cell_sp] + cy * nx[cell_sp] + cx
+    b, cc = a + 1, a + nx[cell_sp]
+    d = cc + 1
+    triangles = np.stack([np.column_stack([a, b, d]), np.column_stack([a, d, cc])], axis=1).reshape(-1, 3)
+    triangle_sp = np.repeat(cell_sp, 2).astype(np.int32)
+
+    centroid = np.asarray(image.sp_centroid, np.float64).reshape(S, 2)
+    center_world = image.camera.backproject(centroid, np.where(usable, depth, 1.0))
+    return ImageGeometry(
+        n_superpixels=S,
+        W=W,
+        op_world=op_world,
+        op_sp=op_sp,
+        rest=rest,
+        vertex_sp=vertex_sp,
+        triangles=triangles.astype(np.int32),
+        triangle_sp=triangle_sp,
+        usable=usable,
+        synthesized=(flags & SP_FILLED) != 0,
+        correspondence=np.asarray(image.sp_has_correspondence, bool).reshape(S),
+        center_world=center_world,
+        ext=matte_extension(
+            np.asarray(image.labels, np.int32), np.where(usable, depth, 0.0), matte_radius, matte_tolerance
+        ),
+    )
+
+
+def matte_extension(
+    labels: NDArray[np.int32], sp_depth: NDArray[np.float64], radius: int, tolerance: float
+) -> NDArray[np.int32]:
+    """(H, W, 4): for each pixel, up to 4 superpixels s ≠ label whose region lies within `radius` px
+    (Euclidean) and whose median depth is within `tolerance` (relative) of the pixel's own superpixel's;
+    −1 fills unused slots. Superpixels with depth 0 (unusable) neither extend nor are extended into."""
+    H, W = labels.shape
+    out = np.full((H, W, 4), NO_LABEL, np.int32)
+    if radius <= 0 or H == 0 or W == 0:
+        return out
+    S = len(sp_depth)
+    lab = np.clip(labels, 0, max(S - 1, 0))
+    own_d = sp_depth[lab] if S else np.zeros((H, W))
+    offsets = [
+        (dx, dy)
+        for dy in range(-radius, radius + 1)
+        for dx in range(-radius, radius + 1)
+        if 0 < dx * dx + dy * dy <= radius * radius
+    ]
+    pad = np.pad(lab, radius, mode="edge")
+    cands = np.empty((H, W, len(offsets)), np.int32)
+    for j, (dx, dy) in enumerate(offsets):
+        cands[:, :, j] = pad[radius + dy : radius + dy + H, radius + dx : radius + dx + W]
+    cd = sp_depth[cands] if S else np.zeros(cands.shape)
+    ok = (
+        (cands != lab[:, :, None])
+        & (cd > 0)
+        & (own_d[:, :, None] > 0)
+        & (np.abs(cd - own_d[:, :, None]) <= tolerance * np.maximum(cd, own_d[:, :, None]))
+    )
+    cands = np.where(ok, cands, NO_LABEL)
+    cands = -np.sort(-cands, axis=2)  # descending, −1 last
+    dup = np.zeros_like(ok)
+    dup[:, :, 1:] = cands[:, :, 1:] == cands[:, :, :-1]
+    cands = np.where(dup, NO_LABEL, cands)
+    cands = -np.sort(-cands, axis=2)
+    n = min(4, cands.shape[2])
+    out[:, :, :n] = cands[:, :, :n]
+    return out
+
+
+def warp_image(
+    geom: ImageGeometry, novel: Camera, near: float, max_coord: float, drop_synthesized: bool = False
+) -> WarpedImage:
+    """Warp every usable superpixel of one image into `novel` (see the module docstring)."""
+    S = geom.n_superpixels
+    uv, z = novel.project(geom.op_world) if len(geom.op_world) else (np.zeros((0, 2)), np.zeros(0))
+    bad_sample = ~(z > near) | ~np.all(np.isfinite(uv), axis=1) | ~np.all(np.abs(uv) < max_coord, axis=1)
+    bad_sp = np.bincount(geom.op_sp[bad_sample], minlength=S)[:S] > 0
+    uv = np.where(bad_sample[:, None], 0.0, uv)
+    q = (uv[:, 0] + 1j * uv[:, 1]).astype(np.complex64)
+    v = geom.W @ q if geom.W.shape[0] else np.zeros(0, np.complex64)
+    _, sp_depth = novel.project(geom.center_world)
+    keep = geom.usable & ~bad_sp & (sp_depth > near) & np.isfinite(sp_depth)
+    if drop_synthesized:
+        keep &= ~geom.synthesized
+    pos = np.column_stack([v.real, v.imag]).astype(np.float64)
+    bad_vertex = ~np.all(np.isfinite(pos), axis=1) | ~np.all(np.abs(pos) < max_coord, axis=1)
+    keep &= ~(np.bincount(geom.vertex_sp[bad_vertex], minlength=S)[:S] > 0)
+    kv = keep[geom.vertex_sp]
+    pos[~kv] = 0.0
+    vz = np.where(kv, sp_depth[geom.vertex_sp], -1.0).astype(np.float32)
+    n_tri = int(np.count_nonzero(keep[geom.triangle_sp]))
+    return WarpedImage(
+        positions=pos.astype(np.float32),
+        vertex_depth=vz,
+        keep=keep,
+        sp_depth=np.where(keep, sp_depth, -1.0),
+        n_triangles=n_tri,
+    )
