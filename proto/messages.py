@@ -1,0 +1,335 @@
+"""Websocket messages of a render session, defined once (JSON Schema in proto/schema/, exported by
+`python -m proto.schema_export`; other languages are generated from or checked against it).
+
+Transport
+---------
+- Endpoint: ``/v1/datasets/{dataset_id}/session``. The protocol version travels as the websocket
+  subprotocol ``ibr-v1`` (`SUBPROTOCOL`). A client that offers only other ``ibr-v*`` versions is
+  answered with close code 1002 (`CLOSE_PROTOCOL_MISMATCH`) and a reason naming both versions.
+- Authentication: query parameter ``?token=…`` or a second subprotocol ``ibr-token.<token>``
+  (browsers cannot set headers on websockets). Refusals close with a 4000-range code (`CloseCode`).
+- Client → server: JSON text messages, one object each, tagged by ``type``
+  (`Hello`, `Pose`, `SetViewport`, `SetMode`, `StatsRequest`).
+- Server → client: JSON text messages tagged by ``type`` (`SceneInfo`, `Error`, `Stats`), and every
+  rendered frame as ONE binary message (never base64)::
+
+      offset 0: uint32 little-endian N = byte length of the JSON header
+      offset 4: N bytes UTF-8 JSON of a `FrameHeader` (type "frame")
+      offset 4+N: the JPEG bytes (encoding "jpeg"), to the end of the message
+
+Session flow: the client sends `Hello`; the server answers `SceneInfo`; then the client streams
+`Pose` messages and the server answers with frames. The server renders only the newest pose: a pose
+that arrives while an older one is still waiting replaces it (the older one is skipped and counted
+in `Stats.poses_skipped`). While poses keep arriving the server renders at reduced size and JPEG
+quality (`FrameHeader.adaptive` says so); when the pose rests it sends one full-quality frame of it.
+
+Conventions (see proto.cameras): OpenCV camera axes (+x right, +y down, +z forward); poses are
+camera-to-world: ``position`` is the camera centre in world coordinates (metres where the scene has a
+known scale) and ``quaternion`` (w, x, y, z) rotates camera axes into world axes. Clients whose
+convention differs (WebXR: +y up, −z forward) convert before sending. Times: client timestamps in
+milliseconds of the client's own clock (echoed back untouched); server timestamps in milliseconds of
+the Unix epoch; durations in milliseconds.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import struct
+from enum import IntEnum
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, field_validator
+
+PROTOCOL_VERSION = 1
+SUBPROTOCOL = f"ibr-v{PROTOCOL_VERSION}"
+"""The websocket subprotocol a client must offer."""
+TOKEN_SUBPROTOCOL_PREFIX = "ibr-token."
+"""A client may offer ``ibr-token.<token>`` as an extra subprotocol instead of ``?token=``."""
+
+FRAME_HEADER_LENGTH = struct.Struct("<I")
+"""The fixed prefix of a binary frame: uint32 little-endian byte length of the JSON header."""
+MAX_FRAME_HEADER_BYTES = 64 * 1024
+
+RenderMode = str
+"""A render mode name, one of `SceneInfo.modes` (e.g. "ibr", "nearest", "ulr")."""
+
+
+class CloseCode(IntEnum):
+    """Websocket close codes used by the server (RFC 6455 plus the 4000 private range)."""
+
+    NORMAL = 1000
+    PROTOCOL_MISMATCH = 1002
+    """Subprotocol / `Hello.protocol_version` is not ``ibr-v1``."""
+    INTERNAL_ERROR = 1011
+    UNAUTHORIZED = 4001
+    """No token, or an unknown one."""
+    NOT_FOUND = 4004
+    """No dataset with that id."""
+    HELLO_EXPECTED = 4005
+    """The first valid message must be `Hello` (too many invalid ones before it)."""
+    TOO_MANY_SESSIONS = 4029
+    """This token already has its maximum number of concurrent sessions."""
+    UNAVAILABLE = 4503
+    """The dataset cannot be loaded (corrupt package, renderer failure); the reason says why."""
+
+
+CLOSE_PROTOCOL_MISMATCH = CloseCode.PROTOCOL_MISMATCH
+
+
+class _Message(BaseModel):
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True)
+
+
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+
+
+# --------------------------------------------------------------------------------------------- client →
+class Hello(_Message):
+    """First message of a session: what the client shows and how.
+
+    Give either ``intrinsics`` (pixels, for ``width``×``height``) or ``fov_y`` (radians, vertical);
+    neither means the scene's initial camera's field of view.
+    """
+
+    type: Literal["hello"] = "hello"
+    protocol_version: int = PROTOCOL_VERSION
+    width: int = Field(gt=0, description="viewport width in pixels")
+    height: int = Field(gt=0, description="viewport height in pixels")
+    fov_y: Finite | None = Field(default=None, gt=0, lt=math.pi, description="vertical field of view, radians")
+    intrinsics: tuple[Finite, Finite, Finite, Finite] | None = Field(
+        default=None, description="(fx, fy, cx, cy) in pixels of the viewport; pixel centres at integers")
+    quality: int = Field(default=85, ge=1, le=100, description="JPEG quality of full (resting) frames")
+    mode: RenderMode = Field(default="ibr", description="render mode, one of SceneInfo.modes")
+    adaptive: bool = Field(default=True, description="reduce size/quality while the pose moves")
+
+
+class Pose(_Message):
+    """A camera-to-world pose to render (OpenCV axes: +x right, +y down, +z forward).
+
+    ``position``: camera centre in world coordinates. ``quaternion``: unit (w, x, y, z) rotating camera
+    axes into world axes (normalised by the server; a zero or non-finite one is refused).
+    ``seq`` increases per pose; the frame answering it echoes it. ``eye`` and ``frustum`` are reserved
+    for head-tracked off-axis views of a headset: ``frustum`` = (left, right, bottom, top) of the near
+    plane at distance 1 in camera units (tangents of the half-angles, OpenCV axes so bottom > top in y);
+    servers that do not implement them render the symmetric view and say so in `Stats`.
+    """
+
+    type: Literal["pose"] = "pose"
+    seq: int = Field(ge=0)
+    client_time_ms: Finite = Field(description="client clock when the pose was sampled, echoed back")
+    position: tuple[Finite, Finite, Finite]
+    quaternion: tuple[Finite, Finite, Finite, Finite]
+    eye: Literal["mono", "left", "right"] = "mono"
+    frustum: tuple[Finite, Finite, Finite, Finite] | None = None
+
+    @field_validator("quaternion")
+    @classmethod
+    def _nonzero(cls, q: tuple[float, float, float, float]) -> tuple[float, float, float, float]:
+        n = math.sqrt(sum(c * c for c in q))
+        if not n > 1e-9:
+            raise ValueError("quaternion must be non-zero (unit w, x, y, z)")
+        return q
+
+
+class SetViewport(_Message):
+    """Change the viewport size (pixels) and optionally the field of view during a session."""
+
+    type: Literal["set_viewport"] = "set_viewport"
+    width: int = Field(gt=0)
+    height: int = Field(gt=0)
+    fov_y: Finite | None = Field(default=None, gt=0, lt=math.pi)
+    intrinsics: tuple[Finite, Finite, Finite, Finite] | None = None
+
+
+class SetMode(_Message):
+    """Change the render mode, JPEG quality or adaptive flag during a session."""
+
+    type: Literal["set_mode"] = "set_mode"
+    mode: RenderMode | None = None
+    quality: int | None = Field(default=None, ge=1, le=100)
+    adaptive: bool | None = None
+    exclude: list[int] | None = Field(default=None, description="input image indices not to use "
+                                      "(leave-one-out comparison)")
+
+
+class StatsRequest(_Message):
+    """Ask for a `Stats` message now (the server also sends one about once per second)."""
+
+    type: Literal["stats_request"] = "stats_request"
+
+
+ClientMessage = Annotated[Hello | Pose | SetViewport | SetMode | StatsRequest, Field(discriminator="type")]
+
+
+# --------------------------------------------------------------------------------------------- server →
+class InputCamera(_Message):
+    """One input photo's camera for the minimap: camera-to-world pose, OpenCV axes."""
+
+    index: int
+    name: str
+    position: tuple[float, float, float]
+    quaternion: tuple[float, float, float, float]
+    fov_y: float = Field(description="radians")
+    width: int
+    height: int
+
+
+class Bounds(_Message):
+    """Axis-aligned box of the reconstructed points (world coordinates)."""
+
+    min: tuple[float, float, float]
+    max: tuple[float, float, float]
+
+
+class SceneInfo(_Message):
+    """Answer to `Hello`: what the scene holds and where to start."""
+
+    type: Literal["scene_info"] = "scene_info"
+    protocol_version: int = PROTOCOL_VERSION
+    dataset_id: str
+    cameras: list[InputCamera]
+    initial_pose: Pose
+    bounds: Bounds
+    up: tuple[float, float, float] = Field(description="world direction that is up in the images")
+    modes: list[RenderMode]
+    mode: RenderMode
+    width: int = Field(description="viewport width accepted (pixels)")
+    height: int
+    fov_y: float
+    max_width: int
+    max_height: int
+
+
+class Error(_Message):
+    """Something the client sent could not be used; the session goes on unless a close follows.
+
+    Codes: "invalid_json", "invalid_message" (schema), "unknown_type", "hello_expected",
+    "invalid_pose", "invalid_viewport", "unknown_mode", "render_failed", "protocol_mismatch".
+    """
+
+    type: Literal["error"] = "error"
+    code: str
+    message: str
+    seq: int | None = Field(default=None, description="seq of the pose concerned, if any")
+
+
+class PassTimings(_Message):
+    """Per-pass timings of one frame, milliseconds."""
+
+    render_ms: float = Field(description="engine time, all passes")
+    encode_ms: float = Field(description="JPEG encoding")
+    passes: dict[str, float] = Field(default_factory=dict, description="engine's per-pass times")
+    queue_ms: float = Field(description="pose received → render started")
+
+
+class FrameHeader(_Message):
+    """JSON header of a binary frame message (layout in the module docstring)."""
+
+    type: Literal["frame"] = "frame"
+    seq: int = Field(description="seq of the pose this frame answers")
+    client_time_ms: float = Field(description="the pose's client_time_ms, echoed")
+    encoding: Literal["jpeg"] = "jpeg"
+    width: int
+    height: int
+    quality: int
+    adaptive: bool = Field(description="true when reduced (size or quality) because the pose moves")
+    mode: RenderMode
+    cameras_used: list[int] = Field(default_factory=list, description="input image indices used")
+    timings: PassTimings
+    server_received_ms: float = Field(description="Unix ms when the pose arrived")
+    server_sent_ms: float = Field(description="Unix ms when the frame was sent")
+    stats: dict[str, Any] = Field(default_factory=dict, description="engine frame stats (which passes ran…)")
+
+
+class Stats(_Message):
+    """Session counters, about once per second and on `StatsRequest`."""
+
+    type: Literal["stats"] = "stats"
+    poses_received: int
+    poses_skipped: int = Field(description="poses replaced by a newer one before being rendered")
+    frames_sent: int
+    errors: int
+    fps: float = Field(description="frames sent per second over the last window")
+    render_ms_median: float
+    latency_ms_median: float = Field(description="server-side pose received → frame sent")
+    width: int
+    height: int
+    mode: RenderMode
+    notes: list[str] = Field(default_factory=list)
+
+
+ServerMessage = Annotated[SceneInfo | Error | Stats, Field(discriminator="type")]
+
+_client_adapter: TypeAdapter[Any] = TypeAdapter(ClientMessage)
+_server_adapter: TypeAdapter[Any] = TypeAdapter(ServerMessage)
+CLIENT_TYPES = ("hello", "pose", "set_viewport", "set_mode", "stats_request")
+
+
+class MessageError(ValueError):
+    """A client message that cannot be used; ``code`` is the `Error.code` to answer with."""
+
+    def __init__(self, code: str, message: str) -> None:
+        super().__init__(message)
+        self.code = code
+
+
+def _reject_constant(name: str) -> float:
+    raise MessageError("invalid_message", f"{name} is not a number JSON allows")
+
+
+def parse_client_message(text: str | bytes) -> Hello | Pose | SetViewport | SetMode | StatsRequest:
+    """Decode one client JSON message; raises `MessageError` ("invalid_json", "unknown_type",
+    "invalid_message") with a message naming the problem."""
+    try:
+        doc = json.loads(text, parse_constant=_reject_constant)
+    except MessageError:
+        raise
+    except (ValueError, UnicodeDecodeError) as e:
+        raise MessageError("invalid_json", f"not valid JSON: {e}") from e
+    if not isinstance(doc, dict):
+        raise MessageError("invalid_message", "a message must be a JSON object with a 'type'")
+    kind = doc.get("type")
+    if kind not in CLIENT_TYPES:
+        raise MessageError("unknown_type", f"unknown message type {kind!r}; expected one of {list(CLIENT_TYPES)}")
+    try:
+        return _client_adapter.validate_python(doc)  # type: ignore[no-any-return]
+    except ValueError as e:
+        raise MessageError("invalid_message", f"invalid {kind!r} message: {_short(e)}") from e
+
+
+def parse_server_message(text: str | bytes) -> SceneInfo | Error | Stats:
+    """Decode one server JSON text message (for clients and tests)."""
+    return _server_adapter.validate_json(text)  # type: ignore[no-any-return]
+
+
+def _short(e: Exception) -> str:
+    errors = getattr(e, "errors", None)
+    if callable(errors):
+        parts = [f"{'.'.join(str(p) for p in err['loc'])}: {err['msg']}" for err in errors()[:3]]
+        return "; ".join(parts)
+    return str(e)
+
+
+def encode_frame(header: FrameHeader, jpeg: bytes) -> bytes:
+    """One binary frame message: uint32 LE header length + JSON header + JPEG bytes."""
+    head = header.model_dump_json().encode("utf-8")
+    return FRAME_HEADER_LENGTH.pack(len(head)) + head + jpeg
+
+
+def decode_frame(data: bytes) -> tuple[FrameHeader, bytes]:
+    """Split a binary frame message into (header, JPEG bytes); ValueError when malformed."""
+    if len(data) < FRAME_HEADER_LENGTH.size:
+        raise ValueError("frame message shorter than its 4-byte header length")
+    (n,) = FRAME_HEADER_LENGTH.unpack_from(data)
+    if n > MAX_FRAME_HEADER_BYTES or FRAME_HEADER_LENGTH.size + n > len(data):
+        raise ValueError(f"frame header length {n} exceeds the message ({len(data)} bytes)")
+    start = FRAME_HEADER_LENGTH.size
+    header = FrameHeader.model_validate_json(data[start:start + n])
+    return header, bytes(data[start + n:])
+
+
+ALL_MESSAGES: tuple[type[BaseModel], ...] = (
+    Hello, Pose, SetViewport, SetMode, StatsRequest, SceneInfo, Error, Stats, FrameHeader,
+)
+"""Every message type, in the order the schema lists them."""

@@ -1,0 +1,132 @@
+"""/v1/jobs: start a build from a photoset, follow its progress (JSON or server-sent events)."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+from collections.abc import AsyncIterator
+from typing import Any
+
+from fastapi import APIRouter, HTTPException, Request, status
+from fastapi.responses import FileResponse, StreamingResponse
+
+from proto.rest import Job, JobCreate
+from server.api.deps import JobId, StorageDep, TasksDep, TokenDep
+from server.storage import NotFoundError, Storage
+from worker.jobs import TERMINAL, build_config, log_tail, new_job_record
+
+log = logging.getLogger(__name__)
+
+router = APIRouter(prefix="/v1/jobs", tags=["jobs"])
+
+EVENT_POLL_S = 0.25
+EVENT_KEEPALIVE_S = 15.0
+
+
+def job_view(storage: Storage, rec: dict[str, Any]) -> Job:
+    """The public form of a job record (log tail read live from the build log)."""
+    fields = {k: rec.get(k) for k in Job.model_fields if k != "log_tail"}
+    fields["timings"] = {k: float(v) for k, v in (rec.get("timings") or {}).items()
+                         if isinstance(v, (int, float))}
+    fields["attempts"] = int(rec.get("attempts") or 0)
+    return Job(log_tail=log_tail(storage, rec), **fields)
+
+
+def _get(storage: Storage, job_id: str) -> dict[str, Any]:
+    try:
+        return storage.get_job(job_id)
+    except NotFoundError as e:
+        raise HTTPException(404, detail=str(e)) from e
+
+
+@router.post("", operation_id="create_job", status_code=status.HTTP_202_ACCEPTED, response_model=Job,
+             responses={404: {"description": "no such photoset"},
+                        422: {"description": "invalid options"}})
+def create_job(body: JobCreate, storage: StorageDep, tasks: TasksDep, _: TokenDep) -> Job:
+    """Queue a build of the photoset; follow it with GET /v1/jobs/{id} or /events."""
+    try:
+        storage.get_photoset(body.photoset_id)
+    except NotFoundError as e:
+        raise HTTPException(404, detail=str(e)) from e
+    try:
+        build_config(body.options)  # refuse bad --set assignments now, not in the worker
+    except (ValueError, TypeError) as e:
+        raise HTTPException(422, detail=f"options.set: {e}") from e
+    rec = new_job_record("build", photoset_id=body.photoset_id, options=body.options.model_dump())
+    storage.create_job(rec)
+    tasks.enqueue_job(rec["id"])
+    log.info("job %s queued (photoset %s)", rec["id"], body.photoset_id)
+    return job_view(storage, rec)
+
+
+@router.get("", operation_id="list_jobs", response_model=list[Job])
+def list_jobs(storage: StorageDep, _: TokenDep) -> list[Job]:
+    """Every job, oldest first."""
+    return [job_view(storage, r) for r in sorted(storage.list_jobs(), key=lambda r: r.get("created_ms", 0))]
+
+
+@router.get("/{job_id}", operation_id="get_job", response_model=Job,
+            responses={404: {"description": "no such job"}})
+def get_job(job_id: JobId, storage: StorageDep, _: TokenDep) -> Job:
+    """State (queued|running|succeeded|failed), stage, progress 0–1, timings, log tail, error."""
+    return job_view(storage, _get(storage, job_id))
+
+
+@router.get("/{job_id}/events", operation_id="job_events",
+            responses={200: {"content": {"text/event-stream": {}},
+                             "description": "`event: progress` with a Job as data on every change; "
+                                            "`event: end` with the final Job, then the stream closes"},
+                       404: {"description": "no such job"}})
+async def job_events(job_id: JobId, request: Request, storage: StorageDep, _: TokenDep) -> StreamingResponse:
+    """Server-sent events of the job's progress until it succeeds or fails."""
+    _get(storage, job_id)
+
+    async def stream() -> AsyncIterator[str]:
+        last = None
+        idle = 0.0
+        while True:
+            if await request.is_disconnected():
+                return
+            try:
+                rec = await asyncio.to_thread(storage.get_job, job_id)
+            except NotFoundError:
+                yield "event: error\ndata: {\"detail\": \"job deleted\"}\n\n"
+                return
+            except ValueError:
+                await asyncio.sleep(EVENT_POLL_S)  # a record being replaced: read it again
+                continue
+            view = job_view(storage, rec)
+            key = (view.state, view.stage, view.progress, view.attempts, view.error)
+            if rec["state"] in TERMINAL:
+                yield f"event: end\ndata: {view.model_dump_json()}\n\n"
+                return
+            if key != last:
+                last = key
+                idle = 0.0
+                yield f"event: progress\ndata: {view.model_dump_json()}\n\n"
+            elif idle >= EVENT_KEEPALIVE_S:
+                idle = 0.0
+                yield ": keep-alive\n\n"
+            await asyncio.sleep(EVENT_POLL_S)
+            idle += EVENT_POLL_S
+
+    return StreamingResponse(stream(), media_type="text/event-stream",
+                             headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"})
+
+
+@router.get("/{job_id}/video", operation_id="get_job_video",
+            responses={200: {"content": {"video/mp4": {}}, "description": "the rendered MP4"},
+                       404: {"description": "no such job or no video (yet)"},
+                       409: {"description": "the job has not succeeded"}})
+def get_job_video(job_id: JobId, storage: StorageDep, _: TokenDep) -> FileResponse:
+    """The MP4 of a succeeded render job (POST /v1/datasets/{id}/renders)."""
+    rec = _get(storage, job_id)
+    if rec.get("kind") != "render":
+        raise HTTPException(404, detail=f"job {job_id} is a {rec.get('kind')} job: it has no video")
+    if rec["state"] != "succeeded":
+        raise HTTPException(409, detail=json.dumps({"state": rec["state"], "error": rec.get("error")}))
+    path = storage.render_path(job_id)
+    if not path.is_file():
+        raise HTTPException(404, detail=f"video of job {job_id} is missing from storage")
+    return FileResponse(path, media_type="video/mp4", filename=f"render-{job_id}.mp4")

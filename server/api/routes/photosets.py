@@ -1,0 +1,122 @@
+"""/v1/photosets: upload photos (multipart files or one zip), read and delete them."""
+
+from __future__ import annotations
+
+import logging
+
+from fastapi import APIRouter, HTTPException, Request, Response, status
+from starlette.datastructures import UploadFile
+
+from proto.rest import Photoset
+from server.api.deps import PhotosetId, SettingsDep, StorageDep, TokenDep
+from server.storage import NotFoundError
+from server.uploads import PhotosetWriter, UploadError, limited_receive
+
+log = logging.getLogger(__name__)
+
+router = APIRouter(prefix="/v1/photosets", tags=["photosets"])
+
+_UPLOAD_BODY = {
+    "requestBody": {
+        "required": True,
+        "content": {
+            "multipart/form-data": {
+                "schema": {
+                    "type": "object",
+                    "required": ["files"],
+                    "properties": {
+                        "files": {"type": "array", "items": {"type": "string", "format": "binary"},
+                                  "description": "JPEG/PNG photos, or one zip of them; optionally a "
+                                                 "cameras.json with known cameras"},
+                        "name": {"type": "string", "maxLength": 200},
+                    },
+                }
+            }
+        },
+    }
+}
+
+_ERRORS = {400: {"description": "unsafe zip entry, bad file name"},
+           413: {"description": "over the size or file-count limit"},
+           415: {"description": "a file is not a JPEG/PNG image (or not a valid zip)"},
+           422: {"description": "no photos"}}
+
+
+@router.post("", operation_id="create_photoset", status_code=status.HTTP_201_CREATED,
+             response_model=Photoset, openapi_extra=_UPLOAD_BODY, responses=_ERRORS)
+async def create_photoset(request: Request, settings: SettingsDep, storage: StorageDep,
+                          token: TokenDep) -> Photoset:
+    """Upload photos. The body is streamed to disk in chunks; on any refusal nothing is stored."""
+    limit = settings.upload_limit(token)
+    declared = request.headers.get("content-length")
+    if declared is not None and declared.isdigit() and int(declared) > limit:
+        raise HTTPException(413, detail=f"upload of {declared} bytes exceeds the limit of {limit} bytes")
+    request._receive = limited_receive(request._receive, limit)  # counts chunked bodies as they stream
+    writer = PhotosetWriter(storage, limit, settings.max_upload_files, settings.max_zip_entries)
+    try:
+        try:
+            form = await request.form(max_files=settings.max_upload_files + 1, max_fields=20,
+                                      max_part_size=1024 * 1024)
+        except UploadError:
+            raise
+        except Exception as e:  # malformed multipart: the parser's message says where
+            raise UploadError(400, f"malformed multipart body: {e}") from e
+        try:
+            parts = [v for v in form.getlist("files") if isinstance(v, UploadFile)]
+            name_field = form.get("name")
+            name = name_field if isinstance(name_field, str) else None
+            if not parts:
+                raise UploadError(422, "no 'files' parts in the multipart body")
+            for part in parts:
+                await _run_sync(writer.add_file, part.filename or "upload", part.file)
+            meta = writer.publish(name)
+        finally:
+            await form.close()
+    except UploadError as e:
+        writer.discard()
+        log.info("upload refused (%d): %s", e.status, e.detail)
+        raise HTTPException(e.status, detail=e.detail) from e
+    except BaseException:
+        writer.discard()
+        raise
+    log.info("photoset %s: %d photos, %d bytes", meta["id"], len(meta["files"]), meta["total_bytes"])
+    return Photoset.model_validate(meta)
+
+
+async def _run_sync(fn, *args):  # type: ignore[no-untyped-def]
+    from starlette.concurrency import run_in_threadpool
+
+    return await run_in_threadpool(fn, *args)
+
+
+@router.get("", operation_id="list_photosets", response_model=list[Photoset])
+def list_photosets(storage: StorageDep, _: TokenDep) -> list[Photoset]:
+    """Every photoset, oldest first."""
+    out = []
+    for d in sorted((storage.root / "photosets").iterdir()):
+        if d.is_dir() and not d.name.startswith("."):
+            try:
+                out.append(Photoset.model_validate(storage.get_photoset(d.name)))
+            except (NotFoundError, ValueError):
+                continue
+    return sorted(out, key=lambda p: p.created_ms)
+
+
+@router.get("/{photoset_id}", operation_id="get_photoset", response_model=Photoset,
+            responses={404: {"description": "no such photoset"}})
+def get_photoset(photoset_id: PhotosetId, storage: StorageDep, _: TokenDep) -> Photoset:
+    try:
+        return Photoset.model_validate(storage.get_photoset(photoset_id))
+    except NotFoundError as e:
+        raise HTTPException(404, detail=str(e)) from e
+
+
+@router.delete("/{photoset_id}", operation_id="delete_photoset", status_code=204,
+               responses={404: {"description": "no such photoset"}})
+def delete_photoset(photoset_id: PhotosetId, storage: StorageDep, _: TokenDep) -> Response:
+    """Delete the photos (datasets built from them stay)."""
+    try:
+        storage.delete_photoset(photoset_id)
+    except NotFoundError as e:
+        raise HTTPException(404, detail=str(e)) from e
+    return Response(status_code=204)

@@ -1,0 +1,105 @@
+"""The render-session websocket: /v1/datasets/{dataset_id}/session (protocol: docs/protocol.md).
+
+This module only adapts starlette's WebSocket to the transport interface of server.sessions and
+enforces authentication and per-token session limits; the protocol lives in server.sessions.protocol.
+"""
+
+from __future__ import annotations
+
+import logging
+
+from fastapi import APIRouter, WebSocket
+from starlette.websockets import WebSocketDisconnect, WebSocketState
+
+from proto.messages import SUBPROTOCOL, TOKEN_SUBPROTOCOL_PREFIX, CloseCode
+from server.core.config import Settings
+from server.storage import Storage
+
+log = logging.getLogger(__name__)
+
+router = APIRouter(tags=["sessions"])
+
+
+class StarletteTransport:
+    """server.sessions.protocol.Transport over a starlette WebSocket."""
+
+    def __init__(self, ws: WebSocket) -> None:
+        self.ws = ws
+
+    async def receive(self) -> str | bytes | None:
+        """The next message (text or bytes), None when the client went away."""
+        try:
+            message = await self.ws.receive()
+        except (WebSocketDisconnect, RuntimeError):
+            return None
+        if message["type"] == "websocket.disconnect":
+            return None
+        if message.get("text") is not None:
+            return str(message["text"])
+        return bytes(message.get("bytes") or b"")
+
+    async def send_text(self, text: str) -> None:
+        await self.ws.send_text(text)
+
+    async def send_bytes(self, data: bytes) -> None:
+        await self.ws.send_bytes(data)
+
+    async def close(self, code: int, reason: str) -> None:
+        if self.ws.application_state != WebSocketState.DISCONNECTED:
+            try:
+                await self.ws.close(code=code, reason=reason[:120])
+            except RuntimeError:
+                pass
+
+
+def _offered(ws: WebSocket) -> list[str]:
+    header = ws.headers.get("sec-websocket-protocol", "")
+    return [p.strip() for p in header.split(",") if p.strip()]
+
+
+@router.websocket("/v1/datasets/{dataset_id}/session")
+async def render_session(ws: WebSocket, dataset_id: str) -> None:
+    """Hello → SceneInfo → poses in, frames out. Auth: ?token= or subprotocol ibr-token.<token>."""
+    app = ws.app
+    settings: Settings = app.state.settings
+    storage: Storage = app.state.storage
+    offered = _offered(ws)
+    token_value = ws.query_params.get("token")
+    for p in offered:
+        if p.startswith(TOKEN_SUBPROTOCOL_PREFIX):
+            token_value = token_value or p[len(TOKEN_SUBPROTOCOL_PREFIX):]
+    versions = [p for p in offered if p.startswith("ibr-v")]
+    transport = StarletteTransport(ws)
+    if SUBPROTOCOL not in offered:
+        # Accept with the client's own version so that browsers can read the close reason.
+        await ws.accept(subprotocol=versions[0] if versions else None)
+        got = ", ".join(versions) or "none"
+        await transport.close(CloseCode.PROTOCOL_MISMATCH,
+                              f"protocol mismatch: server speaks {SUBPROTOCOL}, client offered {got}")
+        return
+    await ws.accept(subprotocol=SUBPROTOCOL)
+    spec = settings.token(token_value)
+    if spec is None:
+        await transport.close(CloseCode.UNAUTHORIZED, "missing or unknown token (use ?token=...)")
+        return
+    if not storage.dataset_exists(dataset_id):
+        await transport.close(CloseCode.NOT_FOUND, f"no dataset {dataset_id!r}")
+        return
+    counts: dict[str, int] = app.state.session_counts
+    limit = settings.session_limit(spec)
+    if counts.get(spec.token, 0) >= limit:
+        await transport.close(CloseCode.TOO_MANY_SESSIONS, f"this token already has {limit} sessions open")
+        return
+    counts[spec.token] = counts.get(spec.token, 0) + 1
+    try:
+        from server.sessions.protocol import Session
+        from server.sessions.service import RenderService
+
+        if app.state.render_service is None:
+            app.state.render_service = RenderService(settings, storage)
+        await Session(transport, app.state.render_service, dataset_id, settings).run()
+    except Exception:  # one broken session must not take the server down
+        log.exception("session on dataset %s ended with an error", dataset_id)
+        await transport.close(CloseCode.INTERNAL_ERROR, "internal error; see the server log")
+    finally:
+        counts[spec.token] -= 1

@@ -1,0 +1,61 @@
+"""The FastAPI application factory: REST routes, the render-session websocket, the static web client."""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+from typing import Any
+
+from fastapi import FastAPI
+from fastapi.middleware.cors import CORSMiddleware
+from fastapi.staticfiles import StaticFiles
+
+from server.api.routes import datasets, health, jobs, photosets, sessions
+from server.core.config import Settings
+from server.storage import Storage
+
+log = logging.getLogger(__name__)
+
+API_VERSION = "1.0.0"
+
+
+def create_app(settings: Settings | None = None, tasks: Any = None) -> FastAPI:
+    """The app for `settings` (default: from the IBR_* environment).
+
+    `tasks` is the `worker.tasks.Tasks` used to enqueue jobs (default: made from the settings; the
+    consumer that executes them is started separately: `ibr serve` or `ibr worker`).
+    """
+    settings = settings or Settings()
+    storage = Storage(settings.storage)
+    if tasks is None:
+        from worker.tasks import make_tasks
+
+        tasks = make_tasks(settings)
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        try:
+            yield
+        finally:
+            service = getattr(app.state, "render_service", None)
+            if service is not None:
+                service.close()
+
+    app = FastAPI(title="ibr walkthrough service", version=API_VERSION, lifespan=lifespan,
+                  description="Upload photos, build packaged warp datasets, stream free-viewpoint "
+                              "walkthroughs. See docs/api.md and docs/protocol.md.")
+    app.state.settings = settings
+    app.state.storage = storage
+    app.state.tasks = tasks
+    app.state.render_service = None  # created by the first render session (server.api.routes.sessions)
+    app.state.session_counts = {}
+    if settings.cors_origins:
+        app.add_middleware(CORSMiddleware, allow_origins=settings.cors_origins,
+                           allow_methods=["*"], allow_headers=["*"])
+    for module in (health, photosets, jobs, datasets, sessions):
+        app.include_router(module.router)
+    web = settings.web_dir
+    if web.is_dir() and any(web.iterdir()):
+        app.mount("/", StaticFiles(directory=web, html=True), name="web")
+    return app

@@ -1,0 +1,227 @@
+"""The storage root shared by the API and every worker (a local folder, or one mounted on all machines).
+
+Layout::
+
+    ROOT/photosets/<id>/photoset.json   metadata (written last)     ROOT/photosets/<id>/photos/*
+    ROOT/photosets/<id>/cameras.json    optional known cameras
+    ROOT/jobs/<id>.json                 job record (atomic writes, updated under jobs/<id>.lock)
+    ROOT/jobs/<id>/                     the job's working folder (build cache, build.log, claims/)
+    ROOT/datasets/<id>/                 published datasets: manifest.json + package files + dataset.json
+    ROOT/renders/<job id>.mp4           rendered camera paths
+
+Everything that readers may see appears atomically: an upload is written to ``photosets/.tmp-<id>``
+and renamed; a dataset is assembled in ``datasets/.tmp-<id>`` and renamed (``os.rename`` within one
+file system). Names starting with "." are never listed.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import json
+import logging
+import os
+import re
+import secrets
+import shutil
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+from proto.manifest import write_json_atomic
+
+log = logging.getLogger(__name__)
+
+ID_PATTERN = r"^[0-9a-f]{16}$"
+_ID_RE = re.compile(ID_PATTERN)
+
+
+class NotFoundError(KeyError):
+    """No photoset/job/dataset with that id."""
+
+    def __str__(self) -> str:
+        return str(self.args[0]) if self.args else "not found"
+
+
+def new_id() -> str:
+    """A fresh random id: 16 lowercase hex digits."""
+    return secrets.token_hex(8)
+
+
+def check_id(value: str) -> str:
+    """`value` if it is a well-formed id; ValueError otherwise (keeps ids out of path tricks)."""
+    if not _ID_RE.match(value):
+        raise ValueError(f"malformed id {value!r} (expected 16 hex digits)")
+    return value
+
+
+def now_ms() -> float:
+    return round(time.time() * 1000.0, 1)
+
+
+class Storage:
+    """Paths and atomic operations under one storage root."""
+
+    def __init__(self, root: Path) -> None:
+        self.root = Path(root).resolve()
+        for sub in ("photosets", "jobs", "datasets", "renders"):
+            (self.root / sub).mkdir(parents=True, exist_ok=True)
+
+    # ------------------------------------------------------------------------------------ photosets
+    def photoset_dir(self, pid: str) -> Path:
+        return self.root / "photosets" / check_id(pid)
+
+    def photoset_staging(self) -> tuple[str, Path]:
+        """A fresh id and its hidden staging folder (publish with `publish_photoset`)."""
+        pid = new_id()
+        tmp = self.root / "photosets" / f".tmp-{pid}"
+        (tmp / "photos").mkdir(parents=True)
+        return pid, tmp
+
+    def publish_photoset(self, pid: str, tmp: Path, meta: dict[str, Any]) -> dict[str, Any]:
+        write_json_atomic(meta, str(tmp / "photoset.json"))
+        os.rename(tmp, self.photoset_dir(pid))
+        return meta
+
+    def get_photoset(self, pid: str) -> dict[str, Any]:
+        return _read_json(self.photoset_dir(pid) / "photoset.json", f"photoset {pid}")
+
+    def delete_photoset(self, pid: str) -> None:
+        _delete_dir(self.photoset_dir(pid), f"photoset {pid}")
+
+    # ------------------------------------------------------------------------------------ jobs
+    def job_path(self, jid: str) -> Path:
+        return self.root / "jobs" / f"{check_id(jid)}.json"
+
+    def job_dir(self, jid: str) -> Path:
+        return self.root / "jobs" / check_id(jid)
+
+    def create_job(self, record: dict[str, Any]) -> dict[str, Any]:
+        write_json_atomic(record, str(self.job_path(record["id"])))
+        return record
+
+    def get_job(self, jid: str) -> dict[str, Any]:
+        return _read_json(self.job_path(jid), f"job {jid}")
+
+    def list_jobs(self) -> list[dict[str, Any]]:
+        out = []
+        for p in sorted((self.root / "jobs").glob("*.json")):
+            if _ID_RE.match(p.stem):
+                with contextlib.suppress(NotFoundError, ValueError):
+                    out.append(_read_json(p, p.stem))
+        return out
+
+    @contextlib.contextmanager
+    def job_lock(self, jid: str) -> Iterator[None]:
+        """Exclusive lock on a job record across processes (flock on jobs/<id>.lock)."""
+        path = self.root / "jobs" / f"{check_id(jid)}.lock"
+        with open(path, "a+") as f:
+            fcntl.flock(f.fileno(), fcntl.LOCK_EX)
+            try:
+                yield
+            finally:
+                fcntl.flock(f.fileno(), fcntl.LOCK_UN)
+
+    def update_job(self, jid: str, change: Callable[[dict[str, Any]], dict[str, Any] | None]) -> dict[str, Any]:
+        """Read-modify-write a job record under its lock. `change` edits the dict in place (or returns
+        None to leave it untouched); the new record is written atomically and returned."""
+        with self.job_lock(jid):
+            rec = self.get_job(jid)
+            before = json.dumps(rec, sort_keys=True)
+            result = change(rec)
+            if result is not None:
+                rec = result
+            if json.dumps(rec, sort_keys=True) != before:
+                rec["updated_ms"] = now_ms()
+                write_json_atomic(rec, str(self.job_path(jid)))
+            return rec
+
+    def delete_job_files(self, jid: str) -> None:
+        shutil.rmtree(self.job_dir(jid), ignore_errors=True)
+
+    # ------------------------------------------------------------------------------------ datasets
+    def dataset_dir(self, did: str) -> Path:
+        return self.root / "datasets" / check_id(did)
+
+    def dataset_exists(self, did: str) -> bool:
+        try:
+            return (self.dataset_dir(did) / "dataset.json").is_file()
+        except ValueError:
+            return False
+
+    def get_dataset(self, did: str) -> dict[str, Any]:
+        return _read_json(self.dataset_dir(did) / "dataset.json", f"dataset {did}")
+
+    def list_datasets(self) -> list[dict[str, Any]]:
+        """Published datasets only (staging folders start with "." and are skipped)."""
+        out = []
+        for d in sorted((self.root / "datasets").iterdir()):
+            if d.is_dir() and _ID_RE.match(d.name):
+                with contextlib.suppress(NotFoundError, ValueError):
+                    out.append(_read_json(d / "dataset.json", d.name))
+        return sorted(out, key=lambda m: m.get("created_ms", 0))
+
+    def publish_dataset(self, did: str, build_dir: Path, meta: dict[str, Any],
+                        skip: tuple[str, ...] = ("cache", "claims")) -> Path:
+        """Assemble the build's output (minus its cache) in datasets/.tmp-<id>, then rename it into place.
+
+        Files are hard-linked when possible (same file system), copied otherwise. A crash at any point
+        leaves either no dataset or the whole one; stale .tmp-* folders are removed by the next publish.
+        """
+        final = self.dataset_dir(did)
+        if final.exists():
+            return final  # already published (a retried task): publishing is idempotent
+        tmp = self.root / "datasets" / f".tmp-{did}"
+        shutil.rmtree(tmp, ignore_errors=True)
+        tmp.mkdir(parents=True)
+        for src in build_dir.rglob("*"):
+            rel = src.relative_to(build_dir)
+            if rel.parts[0] in skip or src.name.startswith(".tmp-"):
+                continue
+            dst = tmp / rel
+            if src.is_dir():
+                dst.mkdir(parents=True, exist_ok=True)
+                continue
+            dst.parent.mkdir(parents=True, exist_ok=True)
+            try:
+                os.link(src, dst)
+            except OSError:
+                shutil.copy2(src, dst)
+        write_json_atomic(meta, str(tmp / "dataset.json"))
+        try:
+            os.rename(tmp, final)
+        except OSError:
+            shutil.rmtree(tmp, ignore_errors=True)
+            if not final.exists():
+                raise
+        return final
+
+    def delete_dataset(self, did: str) -> None:
+        _delete_dir(self.dataset_dir(did), f"dataset {did}")
+
+    # ------------------------------------------------------------------------------------ renders
+    def render_path(self, jid: str) -> Path:
+        return self.root / "renders" / f"{check_id(jid)}.mp4"
+
+
+def _read_json(path: Path, what: str) -> dict[str, Any]:
+    try:
+        with open(path, encoding="utf-8") as f:
+            doc = json.load(f)
+    except FileNotFoundError as e:
+        raise NotFoundError(f"{what} not found") from e
+    except (OSError, json.JSONDecodeError) as e:
+        raise ValueError(f"{what}: unreadable record {path.name} ({e})") from e
+    if not isinstance(doc, dict):
+        raise ValueError(f"{what}: record {path.name} is not a JSON object")
+    return doc
+
+
+def _delete_dir(path: Path, what: str) -> None:
+    """Remove a published folder atomically for readers: rename to a hidden name, then delete."""
+    if not path.is_dir():
+        raise NotFoundError(f"{what} not found")
+    trash = path.parent / f".del-{path.name}-{secrets.token_hex(4)}"
+    os.rename(path, trash)
+    shutil.rmtree(trash, ignore_errors=True)
