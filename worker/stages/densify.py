@@ -138,9 +138,27 @@ def plane_homography(ref: Camera, src: Camera, depth: float) -> NDArray[np.float
     return src.K @ (R_rel + np.outer(t_rel, n) / depth) @ np.linalg.inv(ref.K)
 
 
+def top_k_mean(values: F32, k: int) -> F32:
+    """Mean of the k largest of (n, h, w) along axis 0, by k passes of compare-swaps (np.partition
+    along a short axis is ~20× slower). Reorders `values` in place."""
+    n = len(values)
+    if k >= n:
+        return values.mean(0)
+    for i in range(k):
+        for j in range(n - 1, i, -1):  # bubble the largest remaining value up to position i
+            hi = np.maximum(values[j - 1], values[j])
+            np.minimum(values[j - 1], values[j], out=values[j])
+            values[j - 1] = hi
+    return values[:k].mean(0)
+
+
 def plane_sweep(ref_img: F32, ref: Camera, srcs: list[tuple[F32, Camera]], near: float, far: float,
                 config: Config) -> tuple[F32, F32]:
-    """Plane-sweep stereo of one reference view → ((h, w) depth (0 = none), (h, w) best score)."""
+    """Plane-sweep stereo of one reference view → ((h, w) depth (0 = none), (h, w) best score).
+
+    `ref_img` is grey in [0, 1]; source images are grey shifted to [1, 2] (ZNCC ignores the offset and
+    the warp's zero border then marks pixels that fall outside the source view).
+    """
     h, w = ref_img.shape
     win = (config.window, config.window)
     box = lambda a: cv2.boxFilter(a, cv2.CV_32F, win, borderType=cv2.BORDER_REFLECT)  # noqa: E731
@@ -148,34 +166,40 @@ def plane_sweep(ref_img: F32, ref: Camera, srcs: list[tuple[F32, Camera]], near:
     varI = np.maximum(box(ref_img * ref_img) - mI * mI, 0)
     textured = varI >= config.min_texture**2
     inv = np.linspace(1.0 / near, 1.0 / far, config.num_planes)
-    volume = np.full((config.num_planes, h, w), -1.0, dtype=np.float32)
-    ones = np.ones((h, w), np.float32)
+    # running winner-take-all (no cost volume): best score, its plane, and the scores of the planes
+    # either side of it for the parabola refinement
+    score = np.full((h, w), -np.inf, np.float32)
+    best = np.zeros((h, w), np.int32)
+    s0 = np.full((h, w), -1.0, np.float32)
+    s2 = np.full((h, w), -1.0, np.float32)
+    prev = np.full((h, w), -1.0, np.float32)
     k = min(config.best_k, len(srcs))
     costs = np.empty((len(srcs), h, w), np.float32)
     flags = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
     for p, invd in enumerate(inv):
         for s, (img, cam) in enumerate(srcs):
             H = plane_homography(ref, cam, 1.0 / invd)
-            J = cv2.warpPerspective(img, H, (w, h), flags=flags, borderMode=cv2.BORDER_CONSTANT)
-            valid = cv2.warpPerspective(ones, H, (w, h), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
-                                        borderMode=cv2.BORDER_CONSTANT)
+            # grey levels are shifted to [1, 2] so that the zero border marks pixels outside the view
+            J = cv2.warpPerspective(img, H, (w, h), flags=flags, borderMode=cv2.BORDER_CONSTANT,
+                                    borderValue=0.0)
+            valid = J > 0.999
+            J = J - 1.0
             mJ = box(J)
             varJ = np.maximum(box(J * J) - mJ * mJ, 0)
             cov = box(ref_img * J) - mI * mJ
             zncc = cov / np.sqrt(varI * varJ + 1e-10)
-            zncc[(valid < 0.5) | (varJ < 1e-6)] = -1.0
+            zncc[~valid | (varJ < 1e-6)] = -1.0
             costs[s] = zncc
-        if k == len(srcs):
-            volume[p] = costs.mean(0)
-        else:
-            volume[p] = -np.partition(-costs, k - 1, axis=0)[:k].mean(0)
-    best = np.argmax(volume, axis=0)
-    score = np.take_along_axis(volume, best[None], 0)[0]
+        cur = top_k_mean(costs, k)
+        just_before = best == p - 1
+        s2[just_before] = cur[just_before]
+        better = cur > score
+        score[better] = cur[better]
+        best[better] = p
+        s0[better] = prev[better]
+        s2[better] = -1.0
+        prev = cur
     interior = (best > 0) & (best < config.num_planes - 1)
-    b0 = np.clip(best - 1, 0, config.num_planes - 1)
-    b2 = np.clip(best + 1, 0, config.num_planes - 1)
-    s0 = np.take_along_axis(volume, b0[None], 0)[0]
-    s2 = np.take_along_axis(volume, b2[None], 0)[0]
     denom = s0 - 2 * score + s2
     with np.errstate(divide="ignore", invalid="ignore"):
         offset = np.where(denom < -1e-6, 0.5 * (s0 - s2) / denom, 0.0)
@@ -208,7 +232,7 @@ def sweep_image(config: Config, i: int, ingest: Ingested, calibrate: Calibration
         assert cj is not None
         Hj, Wj = ingest.images[j].shape[:2]
         sj = (max(8, round(Wj * config.scale)), max(8, round(Hj * config.scale)))
-        srcs.append((_gray(ingest.images[j], sj), cj.scaled(*sj)))
+        srcs.append((_gray(ingest.images[j], sj) + 1.0, cj.scaled(*sj)))  # see plane_sweep
     depth, score = plane_sweep(_gray(ingest.images[i], size), cam, srcs, rng[0], rng[1], config)
     log.info("densify: %s raw %d px (%d neighbours, depth %.3g–%.3g)", ingest.names[i],
              int((depth > 0).sum()), len(neighbors), rng[0], rng[1])
