@@ -1,0 +1,175 @@
+// Websocket messages of a render session (client side).
+//
+// The one definition lives in proto/messages.py; its JSON Schema is exported to
+// proto/schema/messages.schema.json. The block between the GENERATED markers below is a pruned copy
+// of that schema, written by `python tests/client/test_messages_schema.py --write`, and
+// tests/client/test_messages_schema.py fails when it is out of date or when a `build("type", {...})`
+// call in client/web/js/ names a field the schema does not have. Everything we send goes through
+// build(), which validates against the schema (extra fields, missing fields, types, tuple lengths,
+// bounds, finiteness) and throws with a message naming the field, so a drifted client fails loudly.
+//
+// Pose convention (as on the wire): camera-to-world, OpenCV camera axes (+x right, +y down,
+// +z forward); `position` is the camera centre in world coordinates and `quaternion` (w, x, y, z)
+// rotates camera axes into world axes.
+//
+// Binary frame layout: uint32 little-endian N, then N bytes of UTF-8 JSON FrameHeader, then JPEG.
+
+// --- BEGIN GENERATED (from proto/schema/messages.schema.json; do not edit by hand) ---
+export const PROTOCOL_VERSION = 1;
+export const SUBPROTOCOL = "ibr-v1";
+export const CLOSE_CODES = {
+  "NORMAL": 1000,
+  "PROTOCOL_MISMATCH": 1002,
+  "INTERNAL_ERROR": 1011,
+  "UNAUTHORIZED": 4001,
+  "NOT_FOUND": 4004,
+  "HELLO_EXPECTED": 4005,
+  "TOO_MANY_SESSIONS": 4029,
+  "UNAVAILABLE": 4503
+};
+export const TYPES = {
+  "error": "Error",
+  "frame": "FrameHeader",
+  "hello": "Hello",
+  "pose": "Pose",
+  "scene_info": "SceneInfo",
+  "set_mode": "SetMode",
+  "set_viewport": "SetViewport",
+  "stats": "Stats",
+  "stats_request": "StatsRequest"
+};
+export const DEFS = {
+  "Bounds": {"type": "object", "additionalProperties": false, "properties": {"min": {"type": "array", "minItems": 3, "maxItems": 3, "prefixItems": [{"type": "number"}, {"type": "number"}, {"type": "number"}]}, "max": {"type": "array", "minItems": 3, "maxItems": 3, "prefixItems": [{"type": "number"}, {"type": "number"}, {"type": "number"}]}}, "required": ["min", "max"]},
+  "Error": {"type": "object", "additionalProperties": false, "properties": {"type": {"type": "string", "const": "error"}, "code": {"type": "string"}, "message": {"type": "string"}, "seq": {"anyOf": [{"type": "integer"}, {"type": "null"}]}}, "required": ["code", "message"]},
+  "FrameHeader": {"type": "object", "additionalProperties": false, "properties": {"type": {"type": "string", "const": "frame"}, "seq": {"type": "integer"}, "client_time_ms": {"type": "number"}, "encoding": {"type": "string", "const": "jpeg"}, "width": {"type": "integer"}, "height": {"type": "integer"}, "quality": {"type": "integer"}, "adaptive": {"type": "boolean"}, "mode": {"type": "string"}, "cameras_used": {"type": "array", "items": {"type": "integer"}}, "timings": {"$ref": "#/$defs/PassTimings"}, "server_received_ms": {"type": "number"}, "server_sent_ms": {"type": "number"}, "stats": {"type": "object", "additionalProperties": true}}, "required": ["seq", "client_time_ms", "width", "height", "quality", "adaptive", "mode", "timings", "server_received_ms", "server_sent_ms"]},
+  "Hello": {"type": "object", "additionalProperties": false, "properties": {"type": {"type": "string", "const": "hello"}, "protocol_version": {"type": "integer"}, "width": {"type": "integer", "exclusiveMinimum": 0}, "height": {"type": "integer", "exclusiveMinimum": 0}, "fov_y": {"anyOf": [{"type": "number", "exclusiveMinimum": 0, "exclusiveMaximum": 3.141592653589793}, {"type": "null"}]}, "intrinsics": {"anyOf": [{"type": "array", "minItems": 4, "maxItems": 4, "prefixItems": [{"type": "number"}, {"type": "number"}, {"type": "number"}, {"type": "number"}]}, {"type": "null"}]}, "quality": {"type": "integer", "minimum": 1, "maximum": 100}, "mode": {"type": "string"}, "adaptive": {"type": "boolean"}}, "required": ["width", "height"]},
+  "InputCamera": {"type": "object", "additionalProperties": false, "properties": {"index": {"type": "integer"}, "name": {"type": "string"}, "position": {"type": "array", "minItems": 3, "maxItems": 3, "prefixItems": [{"type": "number"}, {"type": "number"}, {"type": "number"}]}, "quaternion": {"type": "array", "minItems": 4, "maxItems": 4, "prefixItems": [{"type": "number"}, {"type": "number"}, {"type": "number"}, {"type": "number"}]}, "fov_y": {"type": "number"}, "width": {"type": "integer"}, "height": {"type": "integer"}}, "required": ["index", "name", "position", "quaternion", "fov_y", "width", "height"]},
+  "PassTimings": {"type": "object", "additionalProperties": false, "properties": {"render_ms": {"type": "number"}, "encode_ms": {"type": "number"}, "passes": {"type": "object"}, "queue_ms": {"type": "number"}}, "required": ["render_ms", "encode_ms", "queue_ms"]},
+  "Pose": {"type": "object", "additionalProperties": false, "properties": {"type": {"type": "string", "const": "pose"}, "seq": {"type": "integer", "minimum": 0}, "client_time_ms": {"type": "number"}, "position": {"type": "array", "minItems": 3, "maxItems": 3, "prefixItems": [{"type": "number"}, {"type": "number"}, {"type": "number"}]}, "quaternion": {"type": "array", "minItems": 4, "maxItems": 4, "prefixItems": [{"type": "number"}, {"type": "number"}, {"type": "number"}, {"type": "number"}]}, "eye": {"type": "string", "enum": ["mono", "left", "right"]}, "frustum": {"anyOf": [{"type": "array", "minItems": 4, "maxItems": 4, "prefixItems": [{"type": "number"}, {"type": "number"}, {"type": "number"}, {"type": "number"}]}, {"type": "null"}]}}, "required": ["seq", "client_time_ms", "position", "quaternion"]},
+  "SceneInfo": {"type": "object", "additionalProperties": false, "properties": {"type": {"type": "string", "const": "scene_info"}, "protocol_version": {"type": "integer"}, "dataset_id": {"type": "string"}, "cameras": {"type": "array", "items": {"$ref": "#/$defs/InputCamera"}}, "initial_pose": {"$ref": "#/$defs/Pose"}, "bounds": {"$ref": "#/$defs/Bounds"}, "up": {"type": "array", "minItems": 3, "maxItems": 3, "prefixItems": [{"type": "number"}, {"type": "number"}, {"type": "number"}]}, "modes": {"type": "array", "items": {"type": "string"}}, "mode": {"type": "string"}, "width": {"type": "integer"}, "height": {"type": "integer"}, "fov_y": {"type": "number"}, "max_width": {"type": "integer"}, "max_height": {"type": "integer"}}, "required": ["dataset_id", "cameras", "initial_pose", "bounds", "up", "modes", "mode", "width", "height", "fov_y", "max_width", "max_height"]},
+  "SetMode": {"type": "object", "additionalProperties": false, "properties": {"type": {"type": "string", "const": "set_mode"}, "mode": {"anyOf": [{"type": "string"}, {"type": "null"}]}, "quality": {"anyOf": [{"type": "integer", "minimum": 1, "maximum": 100}, {"type": "null"}]}, "adaptive": {"anyOf": [{"type": "boolean"}, {"type": "null"}]}, "exclude": {"anyOf": [{"type": "array", "items": {"type": "integer"}}, {"type": "null"}]}}},
+  "SetViewport": {"type": "object", "additionalProperties": false, "properties": {"type": {"type": "string", "const": "set_viewport"}, "width": {"type": "integer", "exclusiveMinimum": 0}, "height": {"type": "integer", "exclusiveMinimum": 0}, "fov_y": {"anyOf": [{"type": "number", "exclusiveMinimum": 0, "exclusiveMaximum": 3.141592653589793}, {"type": "null"}]}, "intrinsics": {"anyOf": [{"type": "array", "minItems": 4, "maxItems": 4, "prefixItems": [{"type": "number"}, {"type": "number"}, {"type": "number"}, {"type": "number"}]}, {"type": "null"}]}}, "required": ["width", "height"]},
+  "Stats": {"type": "object", "additionalProperties": false, "properties": {"type": {"type": "string", "const": "stats"}, "poses_received": {"type": "integer"}, "poses_skipped": {"type": "integer"}, "frames_sent": {"type": "integer"}, "errors": {"type": "integer"}, "fps": {"type": "number"}, "render_ms_median": {"type": "number"}, "latency_ms_median": {"type": "number"}, "width": {"type": "integer"}, "height": {"type": "integer"}, "mode": {"type": "string"}, "notes": {"type": "array", "items": {"type": "string"}}}, "required": ["poses_received", "poses_skipped", "frames_sent", "errors", "fps", "render_ms_median", "latency_ms_median", "width", "height", "mode"]},
+  "StatsRequest": {"type": "object", "additionalProperties": false, "properties": {"type": {"type": "string", "const": "stats_request"}}}
+};
+// --- END GENERATED ---
+
+
+/** A message that does not match the schema; `path` names the offending field. */
+export class MessageError extends Error {
+  constructor(path, message) {
+    super(`${path}: ${message}`);
+    this.name = "MessageError";
+    this.path = path;
+  }
+}
+
+function resolve(spec) {
+  if (spec && spec.$ref) {
+    const name = spec.$ref.split("/").pop();
+    const def = DEFS[name];
+    if (!def) throw new MessageError(spec.$ref, "unknown schema reference");
+    return def;
+  }
+  return spec;
+}
+
+function jsonType(v) {
+  if (v === null) return "null";
+  if (Array.isArray(v)) return "array";
+  if (typeof v === "number") return Number.isInteger(v) ? "integer" : "number";
+  return typeof v; // "string", "boolean", "object"
+}
+
+/** Errors of `value` against a pruned JSON Schema `spec` (empty list when it matches). */
+export function check(spec, value, path = "$") {
+  spec = resolve(spec);
+  if (spec.anyOf) {
+    const branches = spec.anyOf.map((s) => check(s, value, path));
+    if (branches.some((errs) => errs.length === 0)) return [];
+    return [branches.reduce((a, b) => (a.length <= b.length ? a : b))[0]];
+  }
+  if ("const" in spec && value !== spec.const) return [`${path}: must be ${JSON.stringify(spec.const)}`];
+  if (spec.enum && !spec.enum.includes(value)) return [`${path}: must be one of ${JSON.stringify(spec.enum)}`];
+  const t = jsonType(value);
+  if (spec.type) {
+    const ok = spec.type === t || (spec.type === "number" && t === "integer");
+    if (!ok) return [`${path}: expected ${spec.type}, got ${t}`];
+  }
+  if (t === "number" || t === "integer") {
+    if (!Number.isFinite(value)) return [`${path}: must be finite`];
+    if ("minimum" in spec && value < spec.minimum) return [`${path}: must be ≥ ${spec.minimum}`];
+    if ("maximum" in spec && value > spec.maximum) return [`${path}: must be ≤ ${spec.maximum}`];
+    if ("exclusiveMinimum" in spec && value <= spec.exclusiveMinimum) return [`${path}: must be > ${spec.exclusiveMinimum}`];
+    if ("exclusiveMaximum" in spec && value >= spec.exclusiveMaximum) return [`${path}: must be < ${spec.exclusiveMaximum}`];
+  }
+  if (t === "array") {
+    if ("minItems" in spec && value.length < spec.minItems) return [`${path}: needs ≥ ${spec.minItems} items`];
+    if ("maxItems" in spec && value.length > spec.maxItems) return [`${path}: allows ≤ ${spec.maxItems} items`];
+    const errs = [];
+    value.forEach((item, i) => {
+      const itemSpec = spec.prefixItems ? spec.prefixItems[i] : spec.items;
+      if (itemSpec) errs.push(...check(itemSpec, item, `${path}[${i}]`));
+    });
+    return errs;
+  }
+  if (t === "object" && spec.properties) {
+    const errs = [];
+    for (const key of spec.required || []) {
+      if (!(key in value)) errs.push(`${path}.${key}: required`);
+    }
+    for (const [key, v] of Object.entries(value)) {
+      if (key in spec.properties) errs.push(...check(spec.properties[key], v, `${path}.${key}`));
+      else if (spec.additionalProperties === false) errs.push(`${path}.${key}: not a field of this message`);
+    }
+    return errs;
+  }
+  return [];
+}
+
+/**
+ * Build a client → server message of `type` ("hello", "pose", "set_viewport", "set_mode",
+ * "stats_request") from `fields`, validated against the schema. Throws MessageError.
+ */
+export function build(type, fields = {}) {
+  const defName = TYPES[type];
+  if (!defName) throw new MessageError("type", `unknown message type ${JSON.stringify(type)}`);
+  const msg = { type };
+  // undefined means "not given" (JSON.stringify would drop it anyway).
+  for (const [k, v] of Object.entries(fields)) if (v !== undefined) msg[k] = v;
+  const errs = check(DEFS[defName], msg, type);
+  if (errs.length) throw new MessageError(type, errs.join("; "));
+  return msg;
+}
+
+/** Parse and validate a server → client JSON text message (scene_info, error, stats). */
+export function parseServerMessage(text) {
+  let msg;
+  try {
+    msg = JSON.parse(text);
+  } catch (err) {
+    throw new MessageError("$", `not JSON: ${err.message}`);
+  }
+  const defName = msg && TYPES[msg.type];
+  if (!defName) throw new MessageError("type", `unknown server message type ${JSON.stringify(msg && msg.type)}`);
+  const errs = check(DEFS[defName], msg, msg.type);
+  if (errs.length) throw new MessageError(msg.type, errs.join("; "));
+  return msg;
+}
+
+const utf8 = new TextDecoder("utf-8");
+
+/**
+ * Split a binary frame message into {header, jpeg}.
+ * @param {ArrayBuffer} buffer
+ * @returns {{header: object, jpeg: Uint8Array}}
+ */
+export function parseFrame(buffer) {
+  if (buffer.byteLength < 4) throw new MessageError("frame", "shorter than its 4-byte header length");
+  const n = new DataView(buffer).getUint32(0, true);
+  if (4 + n > buffer.byteLength) throw new MessageError("frame", `header length ${n} exceeds the message`);
+  const header = JSON.parse(utf8.decode(new Uint8Array(buffer, 4, n)));
+  const errs = check(DEFS[TYPES.frame], header, "frame");
+  if (errs.length) throw new MessageError("frame", errs.join("; "));
+  return { header, jpeg: new Uint8Array(buffer, 4 + n) };
+}
