@@ -75,9 +75,9 @@ def test_round_trip_gives_back_every_array(written):
         np.testing.assert_array_equal(a.camera.K, b.camera.K)
         np.testing.assert_array_equal(a.camera.t, b.camera.t)
         for field in ("photo", "labels", "sample_xy", "sample_depth", "sample_source", "sample_sp",
-                      "sp_flags", "sp_median_depth", "sp_centroid", "sp_has_correspondence", "grid_origin", "grid_shape",
-                      "vertex_offset", "sample_offset", "sample_index", "operator_offset", "operators",
-                      "condition_numbers"):
+                      "sp_flags", "sp_median_depth", "sp_centroid", "sp_has_correspondence", "grid_origin",
+                      "grid_shape", "vertex_offset", "sample_offset", "sample_index", "operator_offset",
+                      "operators", "condition_numbers"):
             np.testing.assert_array_equal(getattr(a, field), getattr(b, field), err_msg=field)
         assert b.labels.dtype == np.int32 and b.operators.dtype == np.complex64
     np.testing.assert_array_equal(loaded.correspondences, pkg.correspondences)
