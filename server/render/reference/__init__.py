@@ -96,6 +96,9 @@ def render_ours(state: RendererState, request: RenderRequest, drop_synthesized: 
         "mode": request.mode,
         "backend": "reference",
         "n_triangles": int(sum(w.n_triangles for w in warped)),
+        # (evaluation helper's edit) per-pixel mask of what the inputs covered before hole filling, for
+        # server.evaluation's "covered pixels" metrics; an array, so sessions drop it from wire stats
+        "covered": known,
     }
     return Frame(rgb=to_uint8(rgb), stats=stats)
 

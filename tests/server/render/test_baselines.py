@@ -102,8 +102,9 @@ def test_rasterize_keeps_the_nearest_triangle():
 
 
 def test_rasterize_drops_triangles_behind_the_camera():
-    r = rasterize(np.array([[0, 0], [9, 0], [0, 9]], float), np.array([1.0, -1.0, 1.0]),
-                  np.array([[0, 1, 2]]), 10, 10)
+    r = rasterize(
+        np.array([[0, 0], [9, 0], [0, 9]], float), np.array([1.0, -1.0, 1.0]), np.array([[0, 1, 2]]), 10, 10
+    )
     assert not r.covered.any()
 
 
