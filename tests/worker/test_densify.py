@@ -1,0 +1,138 @@
+"""densify: plane-sweep MVS against a synthetic textured plane with known depth."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from proto.cameras import Camera
+from worker.artifacts import Calibration, Ingested
+from worker.stages import densify
+
+W, H, F = 256, 192, 250.0
+NORMAL, OFFSET = np.array([0.25, 0.0, 1.0]), 5.0  # plane n·X = d: slanted, ~5 m away
+
+
+def render_plane(cam: Camera, texture: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(H, W, 3) image of the textured plane seen by `cam`, and its true z-depth."""
+    u, v = np.meshgrid(np.arange(W, dtype=np.float64), np.arange(H, dtype=np.float64))
+    rays = cam.pixel_rays(np.column_stack([u.ravel(), v.ravel()]))
+    c = cam.center
+    lam = (OFFSET - NORMAL @ c) / (rays @ NORMAL)
+    X = c + lam[:, None] * rays
+    z = cam.world_to_camera(X)[:, 2].reshape(H, W)
+    tex_h, tex_w = texture.shape[:2]
+    mx = ((X[:, 0] + 3.0) / 6.0 * tex_w).reshape(H, W).astype(np.float32)
+    my = ((X[:, 1] + 2.5) / 5.0 * tex_h).reshape(H, W).astype(np.float32)
+    img = cv2.remap(texture, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+    return img, z.astype(np.float32)
+
+
+def plane_scene(texture: np.ndarray, n_views: int = 5) -> tuple[Ingested, Calibration, list[np.ndarray]]:
+    K = np.array([[F, 0, (W - 1) / 2], [0, F, (H - 1) / 2], [0, 0, 1]])
+    cams = [Camera(K=K, R=np.eye(3), t=-np.array([x, 0.05 * x, 0.0]), width=W, height=H)
+            for x in np.linspace(-0.6, 0.6, n_views)]
+    images, depths = zip(*(render_plane(c, texture) for c in cams), strict=True)
+    # sparse cloud: points on the plane, observed wherever they project inside a view
+    rng = np.random.default_rng(0)
+    xy = rng.uniform([-1.5, -1.0], [1.5, 1.0], (300, 2))
+    pts = np.column_stack([xy, (OFFSET - NORMAL[0] * xy[:, 0]) / NORMAL[2]])
+    obs = []
+    for c in cams:
+        uv, z = c.project(pts)
+        ok = np.isfinite(uv).all(1) & (uv[:, 0] >= 0) & (uv[:, 0] < W) & (uv[:, 1] >= 0) & (uv[:, 1] < H)
+        obs.append((np.nonzero(ok)[0].astype(np.int64), uv[ok]))
+    calib = Calibration(cameras=list(cams), points=pts, colors=np.zeros((len(pts), 3), np.uint8),
+                        observations=obs)
+    ing = Ingested(names=[f"{i}.png" for i in range(n_views)], images=list(images),
+                   original_paths=[""] * n_views, original_sizes=[(W, H)] * n_views)
+    return ing, calib, list(depths)
+
+
+def noise_texture(seed: int = 0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    t = rng.integers(0, 255, (400, 480, 3), dtype=np.uint8)
+    return cv2.GaussianBlur(t, (0, 0), 1.2)
+
+
+def run_all(config: densify.Config, ing: Ingested, calib: Calibration):
+    parts = [densify.sweep_image(config, i, ing, calib) for i in range(len(ing.names))]
+    return densify.merge_depths(config, parts, ing, calib)
+
+
+def test_textured_plane_depth_is_accurate_and_dense() -> None:
+    ing, calib, truth = plane_scene(noise_texture())
+    out = run_all(densify.Config(), ing, calib)
+    assert out.method == "plane_sweep"
+    centre = out.depth[2]
+    assert centre is not None and centre.shape == (H, W) and centre.dtype == np.float32
+    valid = centre > 0
+    assert valid.mean() > 0.5, f"only {valid.mean():.0%} of the centre view has depth"
+    rel = np.abs(centre[valid] - truth[2][valid]) / truth[2][valid]
+    assert np.median(rel) < 0.01
+    assert (rel > 0.05).mean() < 0.02
+    assert np.isfinite(centre).all()
+
+
+def test_textureless_plane_stays_empty() -> None:
+    flat = np.full((400, 480, 3), 120, np.uint8)
+    ing, calib, _ = plane_scene(flat)
+    out = run_all(densify.Config(), ing, calib)
+    for d in out.depth:
+        assert d is not None and (d > 0).mean() < 0.01
+
+
+def test_unregistered_image_has_no_depth_and_others_still_work() -> None:
+    ing, calib, truth = plane_scene(noise_texture(1))
+    calib.cameras[0] = None
+    out = run_all(densify.Config(), ing, calib)
+    assert out.depth[0] is None
+    assert out.depth[2] is not None and (out.depth[2] > 0).mean() > 0.4
+
+
+def test_image_without_neighbours_gets_an_empty_map() -> None:
+    ing, calib, _ = plane_scene(noise_texture(2), n_views=3)
+    calib.observations = [(np.zeros(0, np.int64), np.zeros((0, 2)))] * 3
+    part = densify.sweep_image(densify.Config(), 0, ing, calib)
+    assert part is not None and not part.depth.any() and part.neighbors == []
+
+
+def test_geometric_consistency_removes_unconfirmed_depth() -> None:
+    ing, calib, _ = plane_scene(noise_texture(3))
+    cfg = densify.Config()
+    parts = [densify.sweep_image(cfg, i, ing, calib) for i in range(len(ing.names))]
+    before = (parts[2].depth > 0).sum()
+    parts[2].depth[:, : parts[2].depth.shape[1] // 2] *= 1.1  # left half: 10 % off, no neighbour agrees
+    merged = densify.merge_depths(cfg, parts, ing, calib).depth[2]
+    assert merged is not None
+    half = merged.shape[1] // 2
+    assert (merged[:, :half] > 0).mean() < 0.02
+    assert (merged[:, half:] > 0).sum() > 0.3 * before
+
+
+def test_neighbours_are_ranked_by_shared_points() -> None:
+    _, calib, _ = plane_scene(noise_texture(), n_views=5)
+    assert set(densify.select_neighbors(2, calib, 2, 5.0)) <= {1, 3, 0, 4}
+    assert 2 not in densify.select_neighbors(2, calib, 4, 5.0)
+
+
+@pytest.mark.parametrize("n", [2, 3, 4, 6])
+def test_top_k_mean_matches_sorting(n: int) -> None:
+    rng = np.random.default_rng(n)
+    v = rng.normal(size=(n, 7, 9)).astype(np.float32)
+    expected = -np.sort(-v, axis=0)[:2].mean(0)
+    assert np.allclose(densify.top_k_mean(v.copy(), 2), expected, atol=1e-6)
+
+
+def test_plane_homography_agrees_with_projection() -> None:
+    K = np.array([[F, 0, 127.5], [0, F, 95.5], [0, 0, 1]])
+    ref = Camera(K=K, R=np.eye(3), t=np.zeros(3), width=W, height=H)
+    src = Camera(K=K, R=cv2.Rodrigues(np.array([0.02, -0.1, 0.03]))[0], t=np.array([-0.5, 0.1, 0.2]),
+                 width=W, height=H)
+    uv = np.array([[10.0, 20.0], [200.0, 150.0], [128.0, 96.0]])
+    X = ref.backproject(uv, np.full(3, 4.0))
+    expected, _ = src.project(X)
+    Hm = densify.plane_homography(ref, src, 4.0)
+    p = np.column_stack([uv, np.ones(3)]) @ Hm.T
+    assert np.allclose(p[:, :2] / p[:, 2:], expected, atol=1e-9)
