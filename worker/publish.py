@@ -52,6 +52,15 @@ def publish_build(out_dir: Path, pipe: Pipeline, results: dict[str, Any]) -> dic
         }
     extra["warnings"] = warnings
     doc = new_manifest(images, pipe.timings, **extra)
-    write_json_atomic(doc, str(Path(out_dir) / MANIFEST_NAME))
+    if "warp_operators" in results:
+        # Packaged warp dataset (added by the warp/package owner): write_package stores the package files
+        # first, then this manifest plus its `package`/`files`/`effects` sections: still the commit point.
+        from proto.package import write_package
+        from worker.package_arrays import build_package, manifest_sections
+
+        doc.update(manifest_sections(results))
+        doc = write_package(out_dir, build_package(results), doc)
+    else:
+        write_json_atomic(doc, str(Path(out_dir) / MANIFEST_NAME))
     log.info("published %s (%d images)", Path(out_dir) / MANIFEST_NAME, len(images))
     return doc

@@ -48,3 +48,15 @@ def test_unregistered_images_are_left_out_with_their_correspondences():
     pkg = build_package(_results(registered_second=False))
     assert [im.name for im in pkg.images] == ["a.jpg"]
     assert len(pkg.correspondences) == 0
+
+
+def test_publish_writes_the_full_package_when_warps_exist(tmp_path):
+    from worker.pipeline import Pipeline
+    from worker.publish import publish_build
+
+    results = _results(registered_second=True)
+    pipe = Pipeline(stages=[], cache_dir=tmp_path / "cache", timings={"warp_operators": 0.05})
+    doc = publish_build(tmp_path, pipe, results)
+    loaded = read_package(tmp_path)
+    assert loaded.manifest == doc and len(doc["images"]) == 2 and doc["timings"]["warp_operators"] == 0.05
+    assert doc["effects"]["sky"][1]["reason"] == "no sky" and "warp_stats" in doc
