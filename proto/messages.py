@@ -52,7 +52,7 @@ FRAME_HEADER_LENGTH = struct.Struct("<I")
 MAX_FRAME_HEADER_BYTES = 64 * 1024
 
 RenderMode = str
-"""A render mode name, one of `SceneInfo.modes` (e.g. "ibr", "nearest", "ulr")."""
+"""A render mode name, one of `SceneInfo.modes` (e.g. "ours", "ours-nosynth", "ulr", "videomesh", "nearest")."""
 
 
 class CloseCode(IntEnum):
@@ -100,7 +100,7 @@ class Hello(_Message):
     intrinsics: tuple[Finite, Finite, Finite, Finite] | None = Field(
         default=None, description="(fx, fy, cx, cy) in pixels of the viewport; pixel centres at integers")
     quality: int = Field(default=85, ge=1, le=100, description="JPEG quality of full (resting) frames")
-    mode: RenderMode = Field(default="ibr", description="render mode, one of SceneInfo.modes")
+    mode: RenderMode = Field(default="ours", description="render mode, one of SceneInfo.modes")
     adaptive: bool = Field(default=True, description="reduce size/quality while the pose moves")
 
 

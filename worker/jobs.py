@@ -264,6 +264,7 @@ class JobRunner:
                 "name": options.name or pset.get("name") or jid, "created_ms": now_ms(),
                 "n_images": len(manifest.get("images", [])),
                 "timings": manifest.get("timings", {})}
+        write_thumbnail(photoset / "photos", out_dir / "thumbnail.jpg")
         # Publish while we still own the lease, so a taken-over job cannot publish twice differently.
         self._owned_update(jid, owner, lambda r: r.update(stage="publish"))
         self.storage.publish_dataset(jid, out_dir, meta)
@@ -448,6 +449,23 @@ class JobRunner:
 def _fail(rec: dict[str, Any], message: str) -> None:
     rec.update(state="failed", error=message, lease=None, finished_ms=now_ms())
     append_log(rec, f"failed: {message}")
+
+
+def write_thumbnail(photos: Path, out: Path, width: int = 320) -> None:
+    """A small JPEG of the first photo (the browser's dataset list); skipped if none is readable."""
+    import cv2
+
+    for p in sorted(photos.iterdir()):
+        im = cv2.imread(str(p), cv2.IMREAD_COLOR)
+        if im is None:
+            continue
+        h, w = im.shape[:2]
+        size = (width, max(1, round(h * width / max(w, 1))))
+        ok, buf = cv2.imencode(".jpg", cv2.resize(im, size, interpolation=cv2.INTER_AREA),
+                               [cv2.IMWRITE_JPEG_QUALITY, 85])
+        if ok:
+            out.write_bytes(buf.tobytes())
+        return
 
 
 def build_config(options: BuildOptions) -> Any:
