@@ -37,7 +37,7 @@ def penalties(
         z = layer.depth.reshape(-1).astype(np.float64)
         cov = layer.code.reshape(-1) > 0
         a = -z[:, None] * d
-        b = (np.asarray(c, np.float64) - cn)[None, :] + z[:, None] * d
+        b = (np.asarray(c, np.float64) - cn)[None, :] - z[:, None] * d
         ang = np.arctan2(np.linalg.norm(np.cross(a, b), axis=1), np.sum(a * b, axis=1))
         out[cov, k] = ang[cov]
     return out.reshape(H, W, len(layers))

@@ -1,0 +1,105 @@
+"""The moderngl backend of the 3-pass renderer (standalone EGL; Mesa llvmpipe on CPU-only machines).
+
+Registers "ours" and "ours-nosynth" for backend "gl". Camera selection and the CPU warp (ṽ = W·q,
+one sparse product per image) are shared with the reference backend; the GPU draws the warped grids
+(pass 1), blends (pass 2) and fills holes (pass 3, only when the blend's samples query reports
+uncovered pixels). At most 4 cameras per frame (the blend shader's layer count).
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import moderngl
+import numpy as np
+
+from server.render.engine import Frame, RendererState, RenderRequest, register_mode
+from server.render.reference import warp_selected
+
+MAX_LAYERS = 4
+
+
+def render_ours_gl(state: RendererState, request: RenderRequest, drop_synthesized: bool = False) -> Frame:
+    """The 3-pass renderer on the GPU. Needs the GL lock (the engine holds it)."""
+    gl = state.gl
+    ctx: moderngl.Context = gl.ctx
+    cfg = state.config
+    cam = request.camera
+    W, H = cam.width, cam.height
+    cams, warped, timings = warp_selected(state, request, drop_synthesized)
+    cams, warped = cams[:MAX_LAYERS], warped[:MAX_LAYERS]
+    targets = gl.targets(W, H)
+    near = cfg.near_fraction * state.scene_depth
+
+    t0 = time.perf_counter()
+    prog = gl.programs.warp
+    prog["out_size"].value = (float(W), float(H))
+    prog["near"].value = near
+    prog["push"].value = cfg.matte_depth_push
+    prog["photo"].value = 0
+    prog["labels"].value = 1
+    prog["ext"].value = 2
+    ctx.enable(moderngl.DEPTH_TEST)
+    ctx.disable(moderngl.BLEND | moderngl.CULL_FACE)
+    ctx.depth_func = "<"
+    for k, (i, w) in enumerate(zip(cams, warped, strict=True)):
+        layer = targets.layers[k]
+        layer.fbo.use()
+        layer.fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
+        if w.n_triangles == 0:
+            continue
+        tex = gl.image_textures(i)
+        buf = gl.image_buffers(i)
+        data = np.empty((buf.n_vertices, 3), np.float32)
+        data[:, 0:2] = w.positions
+        data[:, 2] = w.vertex_depth
+        buf.dynamic.write(data.tobytes())
+        tex.photo.use(0)
+        tex.labels.use(1)
+        tex.ext.use(2)
+        prog["src_size"].value = (float(tex.size[0]), float(tex.size[1]))
+        buf.vao.render(moderngl.TRIANGLES)
+    ctx.finish()
+    t1 = time.perf_counter()
+
+    M = cam.R.T @ np.linalg.inv(cam.K)
+    centers = [state.package.images[i].camera.center - cam.center for i in cams]
+    covered = gl.blend_pass.run(
+        targets, len(cams), M, centers, cfg.blend_epsilon, cfg.unreliable_factor, cfg.farther_factor
+    )
+    ctx.finish()
+    t2 = time.perf_counter()
+    hole_fraction = 1.0 - covered / float(W * H)
+    holes_ran = covered < W * H
+    if holes_ran:
+        gl.poisson_pass.run(targets, cfg.poisson_iterations, cfg.poisson_coarse_iterations)
+        ctx.finish()
+    t3 = time.perf_counter()
+    raw = targets.final_fbo.read(components=3, alignment=1)
+    rgb = np.frombuffer(raw, np.uint8).reshape(H, W, 3)
+    t4 = time.perf_counter()
+    timings.update(raster=(t1 - t0) * 1e3, blend=(t2 - t1) * 1e3, holes=(t3 - t2) * 1e3, read=(t4 - t3) * 1e3)
+    timings["warp"] = timings["warp_cpu"] + timings["raster"]
+    stats: dict[str, Any] = {
+        "timings_ms": timings,
+        "hole_fraction": float(hole_fraction),
+        "holes_ran": bool(holes_ran),
+        "cameras_used": cams,
+        "mode": request.mode,
+        "backend": "gl",
+        "n_triangles": int(sum(w.n_triangles for w in warped)),
+    }
+    return Frame(rgb=rgb, stats=stats)
+
+
+def _ours(state: RendererState, request: RenderRequest) -> Frame:
+    return render_ours_gl(state, request, drop_synthesized=False)
+
+
+def _ours_nosynth(state: RendererState, request: RenderRequest) -> Frame:
+    return render_ours_gl(state, request, drop_synthesized=True)
+
+
+register_mode("ours", "gl", _ours)
+register_mode("ours-nosynth", "gl", _ours_nosynth)

@@ -1,0 +1,234 @@
+"""The GL passes of the renderer (shaders in `shaders/*.glsl`), on the shared context.
+
+- `WarpPass`: draws one input image's warped grids into a camera layer (RGBA8 colour + code, R32F
+  depth, depth buffer storing 1 − near/z);
+- `BlendPass`: full-screen best-2 blend of up to 4 layers into an RGBA32F and the RGBA8 output; holes
+  are discarded and counted with a samples-passed query;
+- `PoissonPass`: multigrid hole filling on a pyramid of RGBA32F textures (restrict, Jacobi on the
+  coarsest, prolong + Jacobi per level), writing the RGBA8 output on the finest level.
+
+All methods expect the caller to hold `server.render.gl.context.gl_lock()`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cache
+from pathlib import Path
+from typing import cast
+
+import moderngl
+import numpy as np
+from numpy.typing import NDArray
+
+from server.render.poisson import pyramid_sizes
+
+SHADERS = Path(__file__).resolve().parent / "shaders"
+
+
+@cache
+def shader_source(name: str) -> str:
+    """Text of `shaders/<name>`."""
+    return (SHADERS / name).read_text(encoding="utf-8")
+
+
+class Programs:
+    """Compiled programs of one context (compiled once per context)."""
+
+    _by_context: dict[int, Programs] = {}
+
+    def __init__(self, ctx: moderngl.Context) -> None:
+        fs = shader_source("fullscreen.vert")
+        self.warp = ctx.program(
+            vertex_shader=shader_source("warp.vert"), fragment_shader=shader_source("warp.frag")
+        )
+        self.blend = ctx.program(vertex_shader=fs, fragment_shader=shader_source("blend.frag"))
+        self.restrict = ctx.program(vertex_shader=fs, fragment_shader=shader_source("poisson_restrict.frag"))
+        self.prolong = ctx.program(vertex_shader=fs, fragment_shader=shader_source("poisson_prolong.frag"))
+        self.jacobi = ctx.program(vertex_shader=fs, fragment_shader=shader_source("poisson_jacobi.frag"))
+        self.fullscreen = {
+            name: ctx.vertex_array(getattr(self, name), [])
+            for name in ("blend", "restrict", "prolong", "jacobi")
+        }
+
+    @classmethod
+    def of(cls, ctx: moderngl.Context) -> Programs:
+        key = id(ctx)
+        if key not in cls._by_context:
+            cls._by_context[key] = cls(ctx)
+        return cls._by_context[key]
+
+
+def set_uniform(prog: moderngl.Program, name: str, value: object) -> None:
+    """Set a uniform if the compiler kept it (unused uniforms are optimised away)."""
+    if name in prog:
+        cast(moderngl.Uniform, prog[name]).value = value
+
+
+def write_uniform(prog: moderngl.Program, name: str, data: bytes) -> None:
+    """Write raw bytes (matrices, arrays) into a uniform if the compiler kept it."""
+    if name in prog:
+        cast(moderngl.Uniform, prog[name]).write(data)
+
+
+@dataclass
+class Layer:
+    """One camera layer target of a given size."""
+
+    color: moderngl.Texture
+    depth: moderngl.Texture
+    zbuffer: moderngl.Renderbuffer
+    fbo: moderngl.Framebuffer
+
+    def release(self) -> None:
+        for obj in (self.fbo, self.color, self.depth, self.zbuffer):
+            obj.release()
+
+
+class FrameTargets:
+    """The per-output-size render targets: layers, blend output, Poisson pyramid."""
+
+    def __init__(self, ctx: moderngl.Context, width: int, height: int, n_layers: int, levels: int) -> None:
+        self.size = (width, height)
+        self.layers: list[Layer] = []
+        for _ in range(n_layers):
+            color = ctx.texture((width, height), 4)
+            depth = ctx.texture((width, height), 1, dtype="f4")
+            zb = ctx.depth_renderbuffer((width, height))
+            for t in (color, depth):
+                t.filter = (moderngl.NEAREST, moderngl.NEAREST)
+            self.layers.append(Layer(color, depth, zb, ctx.framebuffer([color, depth], zb)))
+        self.lin = ctx.texture((width, height), 4, dtype="f4")
+        self.final = ctx.texture((width, height), 4)
+        self.lin.filter = self.final.filter = (moderngl.NEAREST, moderngl.NEAREST)
+        self.blend_fbo = ctx.framebuffer([self.lin, self.final])
+        self.final_fbo = ctx.framebuffer([self.final])
+        self.levels = pyramid_sizes(width, height, levels)
+        # per level: values (restricted), two work textures for ping-pong; level 0 values = lin
+        self.values: list[moderngl.Texture] = [self.lin]
+        self.work: list[tuple[moderngl.Texture, moderngl.Texture]] = []
+        self.values_fbo: list[moderngl.Framebuffer | None] = [None]
+        self.work_fbo: list[tuple[moderngl.Framebuffer, moderngl.Framebuffer]] = []
+        for i, (w, h) in enumerate(self.levels):
+            if i > 0:
+                v = ctx.texture((w, h), 4, dtype="f4")
+                v.filter = (moderngl.NEAREST, moderngl.NEAREST)
+                self.values.append(v)
+                self.values_fbo.append(ctx.framebuffer([v]))
+            a = ctx.texture((w, h), 4, dtype="f4")
+            b = ctx.texture((w, h), 4, dtype="f4")
+            a.filter = b.filter = (moderngl.NEAREST, moderngl.NEAREST)
+            self.work.append((a, b))
+            if i == 0:  # the finest level also writes the RGBA8 output
+                self.work_fbo.append((ctx.framebuffer([a, self.final]), ctx.framebuffer([b, self.final])))
+            else:
+                self.work_fbo.append((ctx.framebuffer([a]), ctx.framebuffer([b])))
+        self.samples = ctx.query(samples=True)
+
+    def release(self) -> None:
+        for layer in self.layers:
+            layer.release()
+        objs: list[object] = [self.blend_fbo, self.final_fbo, self.lin, self.final, self.samples]
+        objs += [f for f in self.values_fbo if f is not None]
+        objs += self.values[1:]
+        for pair in self.work + self.work_fbo:
+            objs += list(pair)
+        for o in objs:
+            o.release()  # type: ignore[attr-defined]
+
+
+class BlendPass:
+    """Full-screen blend of the camera layers (pass 2)."""
+
+    def __init__(self, ctx: moderngl.Context) -> None:
+        self.ctx = ctx
+        self.programs = Programs.of(ctx)
+        prog = self.programs.blend
+        for k in range(4):
+            set_uniform(prog, f"color{k}", k)
+            set_uniform(prog, f"depth{k}", 4 + k)
+
+    def run(
+        self,
+        targets: FrameTargets,
+        n_layers: int,
+        ray_m: NDArray[np.float64],
+        rel_centers: list[NDArray[np.float64]],
+        eps: float,
+        unreliable: float,
+        farther: float,
+    ) -> int:
+        """Blend; returns the number of covered (non-hole) pixels."""
+        prog = self.programs.blend
+        for k in range(4):
+            layer = targets.layers[min(k, len(targets.layers) - 1)]
+            layer.color.use(k)
+            layer.depth.use(4 + k)
+        set_uniform(prog, "n_layers", n_layers)
+        write_uniform(prog, "ray_m", np.asarray(ray_m, np.float32).T.tobytes())
+        rc = np.zeros((4, 3), np.float32)
+        for k, c in enumerate(rel_centers[:4]):
+            rc[k] = c
+        write_uniform(prog, "rel_center", rc.tobytes())
+        set_uniform(prog, "eps", eps)
+        set_uniform(prog, "unreliable", unreliable)
+        set_uniform(prog, "farther", farther)
+        targets.blend_fbo.use()
+        targets.blend_fbo.clear(0.0, 0.0, 0.0, 0.0)
+        self.ctx.disable(moderngl.DEPTH_TEST | moderngl.BLEND)
+        with targets.samples:
+            self.programs.fullscreen["blend"].render(moderngl.TRIANGLES, vertices=3)
+        return int(targets.samples.samples)
+
+
+class PoissonPass:
+    """Multigrid hole filling on the GPU (pass 3); the same algorithm as server.render.poisson."""
+
+    def __init__(self, ctx: moderngl.Context) -> None:
+        self.ctx = ctx
+        self.programs = Programs.of(ctx)
+        set_uniform(self.programs.prolong, "coarse", 0)
+        set_uniform(self.programs.prolong, "values", 1)
+        set_uniform(self.programs.restrict, "fine", 0)
+        set_uniform(self.programs.jacobi, "u", 0)
+
+    def _draw(self, name: str, fbo: moderngl.Framebuffer) -> None:
+        fbo.use()
+        self.programs.fullscreen[name].render(moderngl.TRIANGLES, vertices=3)
+
+    def _jacobi(
+        self, targets: FrameTargets, level: int, src: moderngl.Texture, iterations: int
+    ) -> moderngl.Texture:
+        """Ping-pong `iterations` sweeps starting from `src`; returns the texture holding the result."""
+        a, b = targets.work[level]
+        fa, fb = targets.work_fbo[level]
+        cur = src
+        for _ in range(iterations):
+            dst, dfbo = (b, fb) if cur is a else (a, fa)
+            cur.use(0)
+            self._draw("jacobi", dfbo)
+            cur = dst
+        return cur
+
+    def run(self, targets: FrameTargets, iterations: int, coarse_iterations: int) -> None:
+        """Fill the holes of `targets.lin` (a = 0) and write the RGBA8 output `targets.final`."""
+        self.ctx.disable(moderngl.DEPTH_TEST | moderngl.BLEND)
+        n = len(targets.levels)
+        for lvl in range(1, n):
+            targets.values[lvl - 1].use(0)
+            fbo = targets.values_fbo[lvl]
+            assert fbo is not None
+            self._draw("restrict", fbo)
+        if n == 1:
+            u = self._jacobi(targets, 0, targets.values[0], max(coarse_iterations, 1))
+            return
+        u = self._jacobi(targets, n - 1, targets.values[n - 1], coarse_iterations)
+        for lvl in range(n - 2, -1, -1):
+            a, _ = targets.work[lvl]
+            fa, fb = targets.work_fbo[lvl]
+            # prolong into the work texture that the source of the next read is not
+            u.use(0)
+            targets.values[lvl].use(1)
+            self._draw("prolong", fa)
+            u = self._jacobi(targets, lvl, a, iterations)
+        del u

@@ -1,0 +1,23 @@
+#version 330
+// Pass 3, prolongation: holes of this level start from the bilinear interpolation of the coarser
+// solution at ((x + 0.5) / 2 - 0.5, (y + 0.5) / 2 - 0.5), indices clamped; known pixels keep their value.
+uniform sampler2D coarse;   // solution of the coarser level
+uniform sampler2D values;   // this level's restricted values (a = known)
+layout(location = 0) out vec4 out_value;
+layout(location = 1) out vec4 out_final;
+void main() {
+    ivec2 p = ivec2(gl_FragCoord.xy);
+    vec4 v = texelFetch(values, p, 0);
+    if (v.a > 0.0) { out_value = v; out_final = vec4(v.rgb, 1.0); return; }
+    ivec2 cs = textureSize(coarse, 0) - 1;
+    vec2 c = (vec2(p) + 0.5) * 0.5 - 0.5;
+    vec2 i0f = floor(c);
+    vec2 f = c - i0f;
+    ivec2 i0 = ivec2(i0f);
+    ivec2 a = clamp(i0, ivec2(0), cs), b = clamp(i0 + 1, ivec2(0), cs);
+    vec3 top = texelFetch(coarse, ivec2(a.x, a.y), 0).rgb * (1.0 - f.x) + texelFetch(coarse, ivec2(b.x, a.y), 0).rgb * f.x;
+    vec3 bot = texelFetch(coarse, ivec2(a.x, b.y), 0).rgb * (1.0 - f.x) + texelFetch(coarse, ivec2(b.x, b.y), 0).rgb * f.x;
+    vec3 r = top * (1.0 - f.y) + bot * f.y;
+    out_value = vec4(r, 0.0);
+    out_final = vec4(r, 1.0);
+}
