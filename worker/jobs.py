@@ -251,9 +251,16 @@ class JobRunner:
 
         def fan_out(pipe: Any) -> None:
             for st in pipe.stages:
+                parts_s = 0.0
                 if st.per_image is not None:
+                    t0 = time.perf_counter()
                     self._run_parts(jid, owner, pipe, st.name)
+                    parts_s = time.perf_counter() - t0
                 pipe.result(st.name)
+                if parts_s and not pipe.cached.get(st.name, False):
+                    # the parts ran before the merge: count them in the stage's time (wall clock of
+                    # this coordinator, including waits for parts computed by other workers)
+                    pipe.timings[st.name] = pipe.timings.get(st.name, 0.0) + parts_s
 
         manifest = run_build(photoset / "photos", out_dir, cameras_file, config, progress=progress,
                              on_pipeline=fan_out)
