@@ -12,8 +12,15 @@ pixels (PyMaxflow: the maintained Boykov–Kolmogorov max-flow, with a grid API)
 - smoothness between 4-neighbours: `smooth_inside` inside a superpixel (dear), `smooth_across`
   across a superpixel boundary (cheap), so the cut follows superpixel boundaries.
 
-Sky components not connected to the top border are dropped (sky is above, images are upright). The
-sky depth is the `depth_percentile` percentile of the image's sample depths × `depth_factor`. The cut
+Sky components not connected to the top border are dropped (sky is above, images are upright).
+Then every remaining component must be *at infinity*: warped by the rotation-only homography
+H∞ = K_j R_j R_iᵀ K_i⁻¹ into the `consistency_views` registered views nearest to this one, its pixels
+must keep their colour (Lab ΔE ≤ `consistency_delta_e` in at least one view) — at most
+`max_inconsistent` of the pixels seen by a neighbour may change. Blank walls and depthless textures
+touching the top border (which the cut alone would call sky) move with parallax and fail; sky does
+not move. Without registered neighbours this check is skipped (and the reason says so).
+
+The sky depth is the `depth_percentile` percentile of the image's sample depths × `depth_factor`. The cut
 runs at `work_width` pixels wide at most (the mask is scaled back up, nearest neighbour).
 """
 
@@ -29,7 +36,16 @@ import maxflow
 import numpy as np
 from numpy.typing import NDArray
 
-from worker.artifacts import DepthSamples, ImageSamples, ImageSuperpixels, Ingested, SkyResult, Superpixels
+from proto.cameras import Camera
+from worker.artifacts import (
+    Calibration,
+    DepthSamples,
+    ImageSamples,
+    ImageSuperpixels,
+    Ingested,
+    SkyResult,
+    Superpixels,
+)
 from worker.pipeline import Stage
 from worker.stages.depth_synthesis import sample_pixels, target_mask
 
@@ -60,6 +76,12 @@ class Config:
     """Sky depth: this percentile of the image's sample depths…"""
     depth_factor: float = 1.0
     """…times this factor."""
+    consistency_views: int = 2
+    """Neighbouring views (nearest camera centres) in which sky must stay put (0 = no check)."""
+    consistency_delta_e: float = 12.0
+    """Colour change (Lab ΔE, OpenCV 8-bit Lab units) up to which a pixel counts as unmoved."""
+    max_inconsistent: float = 0.15
+    """A sky component is kept when at most this fraction of its checkable pixels moved."""
 
 
 @dataclass
@@ -141,9 +163,66 @@ def sky_cut(image: NDArray[np.uint8], labels: NDArray[np.int32], depthless: NDAr
     return out
 
 
+def infinity_moved(image: NDArray[np.uint8], camera: Camera,
+                   neighbours: list[tuple[NDArray[np.uint8], Camera]],
+                   delta_e: float) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
+    """Per pixel: (moved, seen). A pixel is *seen* when its ray lands inside at least one neighbour
+    view, and *moved* when in every such view the colour there (warped as if at infinity) differs by
+    more than `delta_e` (Lab ΔE)."""
+    h, w = image.shape[:2]
+    lab = cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2LAB).astype(np.float32)
+    best = np.full((h, w), np.inf, dtype=np.float32)
+    seen = np.zeros((h, w), dtype=bool)
+    for img_j, cam_j in neighbours:
+        # pixel of view i → pixel of view j for a point at infinity along its ray
+        H = cam_j.K @ cam_j.R @ camera.R.T @ np.linalg.inv(camera.K)
+        warped = cv2.warpPerspective(img_j, H, (w, h), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP)
+        inside = cv2.warpPerspective(np.full(img_j.shape[:2], 255, np.uint8), H, (w, h),
+                                     flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP) > 0
+        lab_j = cv2.cvtColor(warped, cv2.COLOR_RGB2LAB).astype(np.float32)
+        de = np.sqrt(((lab - lab_j) ** 2).sum(axis=-1))
+        best = np.where(inside, np.minimum(best, de), best)
+        seen |= inside
+    return seen & (best > delta_e), seen
+
+
+def nearest_views(i: int, cameras: list[Camera | None], count: int) -> list[int]:
+    """Indices of the `count` registered cameras with centres nearest to camera i (not i)."""
+    cam = cameras[i]
+    if cam is None or count <= 0:
+        return []
+    others = [(float(np.linalg.norm(c.center - cam.center)), j) for j, c in enumerate(cameras)
+              if c is not None and j != i]
+    return [j for _, j in sorted(others)[:count]]
+
+
+def reject_moving_components(mask: NDArray[np.bool_], moved: NDArray[np.bool_], seen: NDArray[np.bool_],
+                             max_inconsistent: float, min_seen: float = 0.2,
+                             ) -> tuple[NDArray[np.bool_], float]:
+    """Drop the connected components of `mask` in which more than `max_inconsistent` of the seen
+    pixels moved, or of which neighbours see less than `min_seen` → (kept mask, the moved fraction
+    over all candidate pixels seen)."""
+    n, comp = cv2.connectedComponents(mask.astype(np.uint8), connectivity=8)
+    if n <= 1:
+        return mask, 0.0
+    flat = comp.reshape(-1)
+    n_seen = np.bincount(flat, weights=seen.reshape(-1), minlength=n)
+    n_moved = np.bincount(flat, weights=(moved & seen).reshape(-1), minlength=n)
+    frac = n_moved / np.maximum(n_seen, 1.0)
+    area = np.bincount(flat, minlength=n)
+    # A component no neighbour sees enough of cannot be shown to be at infinity: not sky.
+    keep = (frac <= max_inconsistent) & (n_seen >= min_seen * area)
+    keep[0] = False
+    total = float(n_moved[1:].sum() / max(n_seen[1:].sum(), 1.0))
+    out: NDArray[np.bool_] = keep[comp] & mask
+    return out, total
+
+
 def detect_sky(image: NDArray[np.uint8], sp: ImageSuperpixels, samples: ImageSamples,
-               config: Config) -> ImageSky:
-    """Decide whether the image needs the sky cut, run it if so, and give the sky depth."""
+               config: Config, camera: Camera | None = None,
+               neighbours: list[tuple[NDArray[np.uint8], Camera]] | None = None) -> ImageSky:
+    """Decide whether the image needs the sky cut, run it if so, check the candidates are at infinity
+    against `neighbours` (images with their cameras; skipped when None or empty), give the sky depth."""
     t0 = time.perf_counter()
     labels = sp.labels
     h, w = labels.shape
@@ -165,8 +244,20 @@ def detect_sky(image: NDArray[np.uint8], sp: ImageSuperpixels, samples: ImageSam
     sample_mask[pix[ok]] = True
     mask = sky_cut(image, labels, depthless, sample_mask.reshape(h, w), config)
     sky_depth = float(np.percentile(depths, config.depth_percentile)) * config.depth_factor
-    reason = (f"depthless superpixels cover {100 * top_cover:.1f} % of the top border; "
-              f"{100 * mask.mean():.1f} % of the pixels labelled sky")
+    reason = f"depthless superpixels cover {100 * top_cover:.1f} % of the top border"
+    if camera is not None and neighbours:
+        moved, seen = infinity_moved(image, camera, neighbours, config.consistency_delta_e)
+        candidates = float(mask.mean())
+        mask, moved_frac = reject_moving_components(mask, moved, seen, config.max_inconsistent)
+        if not mask.any():
+            return ImageSky(False, f"{reason}, but the sky candidate ({100 * candidates:.1f} % of the image) "
+                                   f"is not at infinity: {100 * moved_frac:.0f} % of it moves in "
+                                   f"neighbouring views (blank wall?)", None, float("nan"),
+                            time.perf_counter() - t0)
+        reason += f"; at infinity in {len(neighbours)} neighbouring views"
+    else:
+        reason += "; no registered neighbour view to check it is at infinity"
+    reason += f"; {100 * mask.mean():.1f} % of the pixels labelled sky"
     return ImageSky(True, reason, mask, sky_depth, time.perf_counter() - t0)
 
 
@@ -174,9 +265,12 @@ def _count(ingest: Ingested, **_: Any) -> int:
     return len(ingest.images)
 
 
-def _per_image(config: Config, i: int, ingest: Ingested, depth_samples: DepthSamples,
+def _per_image(config: Config, i: int, ingest: Ingested, calibrate: Calibration, depth_samples: DepthSamples,
                superpixels: Superpixels) -> ImageSky:
-    result = detect_sky(ingest.images[i], superpixels.images[i], depth_samples.images[i], config)
+    cams = calibrate.cameras
+    neighbours = [(ingest.images[j], cams[j]) for j in nearest_views(i, cams, config.consistency_views)]
+    result = detect_sky(ingest.images[i], superpixels.images[i], depth_samples.images[i], config,
+                        camera=cams[i], neighbours=[(im, c) for im, c in neighbours if c is not None])
     log.info("sky %s: %s (%s, %.2f s)", ingest.names[i], "ran" if result.ran else "skipped", result.reason,
              result.time_s)
     return result
@@ -188,5 +282,5 @@ def _merge(config: Config, parts: list[ImageSky], **_: Any) -> SkyResult:
 
 
 def stage(config: Config) -> Stage:
-    return Stage(name="sky", config=config, deps=("ingest", "depth_samples", "superpixels"),
+    return Stage(name="sky", config=config, deps=("ingest", "calibrate", "depth_samples", "superpixels"),
                  per_image=_per_image, merge=_merge, count=_count, version="1")
