@@ -88,6 +88,10 @@ class Renderer(Protocol):
 
     def render(self, request: RenderRequest) -> Frame: ...
 
+    def close(self) -> None:
+        """Release this renderer's resources (GPU textures and buffers)."""
+        ...
+
 
 @dataclass
 class RenderConfig:
@@ -215,6 +219,11 @@ class EngineRenderer:
     def backend(self) -> str:
         return self.state.backend
 
+    def close(self) -> None:
+        """Release the GPU resources of this renderer (the shared context stays)."""
+        if self.state.gl is not None:
+            self.state.gl.release()
+
     def render(self, request: RenderRequest) -> Frame:
         """Render `request`; raises InvalidPoseError only (see the module docstring)."""
         validate_camera(request.camera)
@@ -285,13 +294,32 @@ def _load_modes(backend: str) -> None:
 
 def create_renderer(package: Package, backend: str = "gl", config: RenderConfig | None = None) -> Renderer:
     """A renderer for `package` on `backend` ("gl": moderngl on the shared EGL context; "reference":
-    numpy/OpenCV). Per-image GPU resources are uploaded here (once per renderer)."""
+    numpy/OpenCV). The static warp data of every image is built and, for "gl", uploaded here (once per
+    renderer: ~0.1 s per 768×512 image), so that frame times do not depend on which cameras were seen."""
     if backend not in BACKENDS:
         raise ValueError(f"unknown backend {backend!r}; expected one of {BACKENDS}")
     _load_modes(backend)
     state = RendererState(package, backend, config or RenderConfig())
+    from server.render.reference import image_geometry
+
+    for i in range(len(package.images)):  # static warp data now, so frame times stay flat
+        image_geometry(state, i)
     if backend == "gl":
         from server.render.gl.resources import GLResources
 
         state.gl = GLResources(state)
-    return EngineRenderer(state)
+        state.gl.upload_all()
+    renderer = EngineRenderer(state)
+    if backend == "gl" and package.images:
+        _warm_up(renderer, package)
+    return renderer
+
+
+def _warm_up(renderer: EngineRenderer, package: Package) -> None:
+    """Two tiny frames so that the driver compiles every shader variant now, not in the first frame."""
+    cam = package.images[0].camera.scaled(64, 48)
+    everyone = frozenset(range(len(package.images)))
+    for exclude in (frozenset(), everyone):  # warp + blend; then no camera at all → hole filling
+        frame = renderer.render(RenderRequest(camera=cam, mode="ours", exclude=exclude))
+        if "error" in frame.stats:
+            log.warning("GL warm-up frame failed: %s", frame.stats["error"])

@@ -14,12 +14,13 @@ import logging
 import time
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 from numpy.typing import NDArray
 
 from proto.cameras import Camera
 from proto.package import SOURCE_MVS, SOURCE_SFM, PackageImage
-from server.render.baselines.common import F64, pixel_grid, sample_photo, to_frame
+from server.render.baselines.common import F64, to_frame
 from server.render.engine import Frame, RendererState, RenderRequest
 
 log = logging.getLogger(__name__)
@@ -113,6 +114,53 @@ def project_through_plane(novel: Camera, source: Camera, plane: Plane, uv: F64) 
     return out
 
 
+def plane_homography(novel: Camera, source: Camera, plane: Plane) -> tuple[F64, F64, F64] | None:
+    """The homography H (3×3) taking novel pixels (x, y, 1) to source pixels through `plane`, and two
+    linear forms a, b (3,) whose signs on (x, y, 1) tell where it is valid: a > 0 where the novel ray
+    hits the plane in front of the novel camera, b > 0 where that point is in front of `source`.
+    None when the plane passes through the novel centre (every ray grazes it)."""
+    n_c = novel.R @ plane.normal
+    d_c = plane.offset + n_c @ novel.t
+    if abs(d_c) < 1e-12:
+        return None
+    R_rel = source.R @ novel.R.T
+    t_rel = source.t - R_rel @ novel.t
+    K_inv = np.linalg.inv(novel.K)
+    M = R_rel + np.outer(t_rel, n_c) / d_c
+    H = source.K @ M @ K_inv
+    # ray x → X_c = z·K⁻¹x with z = d_c / (n_c·K⁻¹x): in front iff (n_c·K⁻¹x)·d_c > 0
+    a = np.sign(d_c) * (n_c @ K_inv)
+    # source depth = z · (M[2]·K⁻¹x): positive iff additionally M[2]·K⁻¹x > 0 (z > 0 where a > 0)
+    b = M[2] @ K_inv
+    return H, a, b
+
+
+def warp_through_plane(
+    photo: NDArray[np.uint8], novel: Camera, source: Camera, plane: Plane
+) -> tuple[NDArray[np.float32], NDArray[np.bool_]]:
+    """The photo of `source` seen from `novel` through `plane`: colours (H·W, 3) in [0, 1] and the
+    (H·W,) mask of novel pixels it covers (cv2.warpPerspective with the plane homography)."""
+    w, h = novel.width, novel.height
+    hom = plane_homography(novel, source, plane)
+    if hom is None:
+        return np.zeros((w * h, 3), np.float32), np.zeros(w * h, bool)
+    H, a, b = hom
+    ys, xs = np.mgrid[0:h, 0:w].astype(np.float64)
+    valid = (a[0] * xs + a[1] * ys + a[2] > 0) & (b[0] * xs + b[1] * ys + b[2] > 0)
+    flags = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
+    col = cv2.warpPerspective(photo, H, (w, h), flags=flags, borderMode=cv2.BORDER_REPLICATE)
+    ph, pw = photo.shape[:2]
+    # inside the photo: the source position within [−0.5, size − 0.5]
+    den = H[2, 0] * xs + H[2, 1] * ys + H[2, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        sx = (H[0, 0] * xs + H[0, 1] * ys + H[0, 2]) / den
+        sy = (H[1, 0] * xs + H[1, 1] * ys + H[1, 2]) / den
+    valid &= (
+        np.isfinite(sx) & np.isfinite(sy) & (sx >= -0.5) & (sx <= pw - 0.5) & (sy >= -0.5) & (sy <= ph - 0.5)
+    )
+    return col.reshape(-1, 3).astype(np.float32) / 255.0, valid.ravel()
+
+
 def _planes(state: RendererState, config: NearestConfig) -> list[Plane]:
     cache = state.cache.setdefault(MODE, {})
     if "planes" not in cache:
@@ -131,8 +179,7 @@ def render_nearest(
     planes = _planes(state, config)
     t_setup = time.perf_counter()
     candidates = [i for i in range(len(images)) if i not in request.exclude]
-    uv = pixel_grid(cam.width, cam.height)
-    n_px = len(uv)
+    n_px = cam.width * cam.height
     if not candidates:
         return to_frame(
             np.zeros((n_px, 3), np.float32), np.zeros(n_px, bool), cam, {"cameras_used": [], "timings_ms": {}}
@@ -143,8 +190,7 @@ def render_nearest(
     d = dists[order]
     colors, valids = [], []
     for i in chosen:
-        src_uv = project_through_plane(cam, images[i].camera, planes[i], uv)
-        col, inside = sample_photo(images[i].photo, src_uv)
+        col, inside = warp_through_plane(images[i].photo, cam, images[i].camera, planes[i])
         colors.append(col)
         valids.append(inside)
     if len(chosen) == 2:

@@ -128,7 +128,12 @@ class FrameTargets:
     def release(self) -> None:
         for layer in self.layers:
             layer.release()
-        objs: list[object] = [self.blend_fbo, self.final_fbo, self.lin, self.final, self.samples]
+        objs: list[object] = [
+            self.blend_fbo,
+            self.final_fbo,
+            self.lin,
+            self.final,
+        ]  # (queries have no release)
         objs += [f for f in self.values_fbo if f is not None]
         objs += self.values[1:]
         for pair in self.work + self.work_fbo:

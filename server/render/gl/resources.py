@@ -138,6 +138,13 @@ class GLResources:
             old.release()
         return t
 
+    def upload_all(self) -> None:
+        """Upload the textures and buffers of every input image now."""
+        with gl_lock():
+            for i in range(len(self.state.package.images)):
+                self.image_textures(i)
+                self.image_buffers(i)
+
     def release(self) -> None:
         """Free every GPU object of this renderer."""
         with gl_lock():
