@@ -133,14 +133,16 @@ def render_videomesh(
     covered_any = np.isfinite(zmin)
     pen = np.full(depth.shape, np.inf)
     if covered_any.any():
-        uv = pixel_grid(cam.width, cam.height)
         idx = np.nonzero(covered_any)[0]
+        # world ray per covered pixel with unit camera z: the point at z-depth d is centre + d · ray
+        uv = pixel_grid(cam.width, cam.height)[idx]
+        rays = np.column_stack([uv, np.ones(len(uv))]) @ (cam.R.T @ np.linalg.inv(cam.K)).T
         for j, i in enumerate(chosen):
             dj = depth[j, idx]
             vis = np.isfinite(dj) & (dj <= zmin[idx] * (1.0 + config.depth_tolerance))
             if not vis.any():
                 continue
-            pts = cam.backproject(uv[idx[vis]], dj[vis])
+            pts = cam.center[None, :] + rays[vis] * dj[vis, None]
             pen[j, idx[vis]] = ray_angles(pts, cam.center, state.package.images[i].camera.center)
     rgb, covered, _ = best_two_blend(colors, pen, state.config.blend_epsilon)
     t_end = time.perf_counter()
