@@ -9,6 +9,8 @@ CPU path (default, per image so a queue can fan it out): a plane sweep at half r
   homography; per plane the mean of the best `best_k` neighbours (occlusion robustness);
 - winner-take-all, kept only where the best score ≥ `min_zncc` and the reference window has texture
   (std ≥ `min_texture`); parabola fit over the neighbouring planes for sub-plane depth;
+- pixels near a depth discontinuity are dropped (`discontinuity_*`): a window straddling a
+  foreground edge gives the background the foreground's depth ("fattening");
 - `merge` then applies multi-view geometric consistency: a pixel survives when at least
   `min_consistent` of its neighbours' depth maps agree within `consistency_tol` (relative depth).
 Textureless walls, sky and vegetation (inconsistent or low-score) therefore stay mostly empty.
@@ -59,6 +61,13 @@ class Config:
     """Depth range = SfM depth percentiles widened by this fraction at both ends."""
     min_angle_deg: float = 5.0
     """Neighbours with a smaller median triangulation angle are weighted down proportionally."""
+    discontinuity_tol: float = 0.05
+    """Depth jumps between adjacent pixels larger than this (relative) mark a discontinuity; pixels
+    within half a ZNCC window of one are dropped (the window straddles both sides: foreground fattening).
+    0 disables."""
+    discontinuity_radius: int = 5
+    """Pixels (at the cost resolution) dropped either side of a discontinuity. Half a window (3) leaves
+    ~3.5 % of samples > 10 % off on the synthetic street (fattened foreground); 5 gives ~2.5 %."""
     min_consistent: int = 2
     """Geometric consistency: neighbours that must agree for a pixel to be kept."""
     consistency_tol: float = 0.01
@@ -211,6 +220,27 @@ def plane_sweep(ref_img: F32, ref: Camera, srcs: list[tuple[F32, Camera]], near:
     return depth, score.astype(np.float32)
 
 
+def drop_discontinuities(depth: F32, tol: float, radius: int) -> F32:
+    """Zero the pixels within `radius` of a depth jump > `tol` (relative) between 4-neighbours."""
+    if tol <= 0 or radius <= 0:
+        return depth
+    with np.errstate(divide="ignore"):
+        logd = np.where(depth > 0, np.log(np.maximum(depth, 1e-30)), np.nan)
+    jump = np.zeros(depth.shape, bool)
+    lim = math.log1p(tol)
+    for a, b in ((logd[:, 1:], logd[:, :-1]), (logd[1:, :], logd[:-1, :])):
+        with np.errstate(invalid="ignore"):
+            j = np.abs(a - b) > lim  # NaN (a side without depth) compares False
+        if a.shape[1] != depth.shape[1]:
+            jump[:, 1:] |= j
+            jump[:, :-1] |= j
+        else:
+            jump[1:, :] |= j
+            jump[:-1, :] |= j
+    near = cv2.dilate(jump.astype(np.uint8), np.ones((2 * radius + 1, 2 * radius + 1), np.uint8)) > 0
+    return np.where(near, 0, depth).astype(np.float32)
+
+
 def sweep_image(config: Config, i: int, ingest: Ingested, calibrate: Calibration) -> SweepResult | None:
     """Per-image part: the raw plane sweep of view i (None when unregistered or without range)."""
     cam_full = calibrate.cameras[i]
@@ -234,6 +264,7 @@ def sweep_image(config: Config, i: int, ingest: Ingested, calibrate: Calibration
         sj = (max(8, round(Wj * config.scale)), max(8, round(Hj * config.scale)))
         srcs.append((_gray(ingest.images[j], sj) + 1.0, cj.scaled(*sj)))  # see plane_sweep
     depth, score = plane_sweep(_gray(ingest.images[i], size), cam, srcs, rng[0], rng[1], config)
+    depth = drop_discontinuities(depth, config.discontinuity_tol, config.discontinuity_radius)
     log.info("densify: %s raw %d px (%d neighbours, depth %.3g–%.3g)", ingest.names[i],
              int((depth > 0).sum()), len(neighbors), rng[0], rng[1])
     return SweepResult(depth=depth, score=score, camera=cam, neighbors=neighbors)
