@@ -19,11 +19,21 @@ def _wall_scene(n_cams: int = 3, step: int = 4) -> tuple[Calibration, DepthSampl
     cams = [_camera(x) for x in np.linspace(-0.5, 0.5, n_cams)]
     ys, xs = np.mgrid[0:60:step, 0:80:step]
     xy = np.column_stack([xs.ravel(), ys.ravel()]).astype(np.float32)
-    imgs = [ImageSamples(xy=xy, depth=np.full(len(xy), 4.0, np.float32),
-                         source=np.full(len(xy), SOURCE_MVS, np.uint8), point_id=np.full(len(xy), -1))
-            for _ in cams]
-    calib = Calibration(cameras=list(cams), points=np.zeros((0, 3)), colors=np.zeros((0, 3), np.uint8),
-                        observations=[(np.zeros(0, np.int64), np.zeros((0, 2))) for _ in cams])
+    imgs = [
+        ImageSamples(
+            xy=xy,
+            depth=np.full(len(xy), 4.0, np.float32),
+            source=np.full(len(xy), SOURCE_MVS, np.uint8),
+            point_id=np.full(len(xy), -1),
+        )
+        for _ in cams
+    ]
+    calib = Calibration(
+        cameras=list(cams),
+        points=np.zeros((0, 3)),
+        colors=np.zeros((0, 3), np.uint8),
+        observations=[(np.zeros(0, np.int64), np.zeros((0, 2))) for _ in cams],
+    )
     return calib, DepthSamples(images=imgs)
 
 

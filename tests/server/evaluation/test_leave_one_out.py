@@ -41,8 +41,10 @@ def two_planes():
     pk = make_two_planes(width=80, height=60)
     v1, f1 = _rectangle(0, 0, *BG_HALF, BG_Z, 0)
     v2, f2 = _rectangle(0, 0, *FG_HALF, FG_Z, 4)
-    pk.extras = {"proxy_vertices": np.concatenate([v1, v2]).astype(np.float32),
-                 "proxy_faces": np.concatenate([f1, f2]).astype(np.int32)}
+    pk.extras = {
+        "proxy_vertices": np.concatenate([v1, v2]).astype(np.float32),
+        "proxy_faces": np.concatenate([f1, f2]).astype(np.int32),
+    }
     return pk
 
 
@@ -95,8 +97,16 @@ def _write_novel(tmp_path: Path, cams: dict[str, Camera], capture: dict[str, Cam
 
     (out / "novel" / "cameras.json").write_text(json.dumps(doc(cams)))
     (out / "cameras.json").write_text(json.dumps(doc(capture)))
-    (out / "scene.json").write_text(json.dumps({"novel_views": [
-        {"file": "0000.png", "kind": "on_path"}, {"file": "0001.png", "kind": "off_path"}]}))
+    (out / "scene.json").write_text(
+        json.dumps(
+            {
+                "novel_views": [
+                    {"file": "0000.png", "kind": "on_path"},
+                    {"file": "0001.png", "kind": "off_path"},
+                ]
+            }
+        )
+    )
     return out / "novel"
 
 

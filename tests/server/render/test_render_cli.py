@@ -28,8 +28,19 @@ def _pose(x: float = 0.1, **extra):
 
 def test_pose_renders_one_png(package_dir, tmp_path, capsys):
     (tmp_path / "pose.json").write_text(json.dumps(_pose(fov_y=0.6, size=[64, 48])))
-    rc = main([str(package_dir), "--pose", str(tmp_path / "pose.json"), "--out", str(tmp_path / "frames"),
-               "--mode", "ours", "--backend", "reference"])
+    rc = main(
+        [
+            str(package_dir),
+            "--pose",
+            str(tmp_path / "pose.json"),
+            "--out",
+            str(tmp_path / "frames"),
+            "--mode",
+            "ours",
+            "--backend",
+            "reference",
+        ]
+    )
     assert rc == 0, capsys.readouterr().err
     img = cv2.imread(str(tmp_path / "frames" / "0000.png"))
     assert img.shape == (48, 64, 3)
@@ -39,12 +50,29 @@ def test_pose_renders_one_png(package_dir, tmp_path, capsys):
 def test_path_renders_an_mp4_with_every_frame(package_dir, tmp_path):
     import av
 
-    doc = {"format": "ibr-camera-path", "version": 1, "fps": 12, "size": [64, 48], "fov_y": 0.6,
-           "frames": [_pose(x) for x in (-0.2, 0.0, 0.2)]}
+    doc = {
+        "format": "ibr-camera-path",
+        "version": 1,
+        "fps": 12,
+        "size": [64, 48],
+        "fov_y": 0.6,
+        "frames": [_pose(x) for x in (-0.2, 0.0, 0.2)],
+    }
     (tmp_path / "path.json").write_text(json.dumps(doc))
     out = tmp_path / "walk.mp4"
-    rc = main([str(package_dir), "--path", str(tmp_path / "path.json"), "--out", str(out), "--mode", "nearest",
-               "--backend", "reference"])
+    rc = main(
+        [
+            str(package_dir),
+            "--path",
+            str(tmp_path / "path.json"),
+            "--out",
+            str(out),
+            "--mode",
+            "nearest",
+            "--backend",
+            "reference",
+        ]
+    )
     assert rc == 0
     with av.open(str(out)) as c:
         frames = [f.to_ndarray(format="rgb24") for f in c.decode(video=0)]
@@ -56,31 +84,67 @@ def test_path_renders_an_mp4_with_every_frame(package_dir, tmp_path):
 
 def test_size_flag_overrides_the_path(package_dir, tmp_path):
     (tmp_path / "path.json").write_text(json.dumps([_pose(0.0, fov_y=0.6)]))
-    rc = main([str(package_dir), "--path", str(tmp_path / "path.json"), "--out", str(tmp_path / "f"),
-               "--size", "40x30", "--mode", "nearest", "--backend", "reference"])
+    rc = main(
+        [
+            str(package_dir),
+            "--path",
+            str(tmp_path / "path.json"),
+            "--out",
+            str(tmp_path / "f"),
+            "--size",
+            "40x30",
+            "--mode",
+            "nearest",
+            "--backend",
+            "reference",
+        ]
+    )
     assert rc == 0
     assert cv2.imread(str(tmp_path / "f" / "0000.png")).shape == (30, 40, 3)
 
 
-@pytest.mark.parametrize("bad, message", [
-    ({"quaternion": [1, 0, 0, 0], "fov_y": 0.6, "size": [8, 8]}, "position"),
-    ({"position": [0, 0, "x"], "quaternion": [1, 0, 0, 0], "fov_y": 0.6, "size": [8, 8]}, "position"),
-    (_pose(fov_y=0.6, size=[8, 8]) | {"quaternion": [0, 0, 0, 0]}, "quaternion"),
-    (_pose(fov_y=4.0, size=[8, 8]), "field of view"),
-    (_pose(fov_y=0.6, size=[0, 8]), "size"),
-])
+@pytest.mark.parametrize(
+    "bad, message",
+    [
+        ({"quaternion": [1, 0, 0, 0], "fov_y": 0.6, "size": [8, 8]}, "position"),
+        ({"position": [0, 0, "x"], "quaternion": [1, 0, 0, 0], "fov_y": 0.6, "size": [8, 8]}, "position"),
+        (_pose(fov_y=0.6, size=[8, 8]) | {"quaternion": [0, 0, 0, 0]}, "quaternion"),
+        (_pose(fov_y=4.0, size=[8, 8]), "field of view"),
+        (_pose(fov_y=0.6, size=[0, 8]), "size"),
+    ],
+)
 def test_bad_pose_is_refused_with_the_field_named(package_dir, tmp_path, capsys, bad, message):
     (tmp_path / "pose.json").write_text(json.dumps(bad))
-    rc = main([str(package_dir), "--pose", str(tmp_path / "pose.json"), "--out", str(tmp_path / "o"),
-               "--backend", "reference"])
+    rc = main(
+        [
+            str(package_dir),
+            "--pose",
+            str(tmp_path / "pose.json"),
+            "--out",
+            str(tmp_path / "o"),
+            "--backend",
+            "reference",
+        ]
+    )
     assert rc == 2
     assert message in capsys.readouterr().err
 
 
 def test_unknown_mode_is_refused(package_dir, tmp_path, capsys):
     (tmp_path / "pose.json").write_text(json.dumps(_pose(fov_y=0.6, size=[16, 12])))
-    rc = main([str(package_dir), "--pose", str(tmp_path / "pose.json"), "--out", str(tmp_path / "o"),
-               "--mode", "nope", "--backend", "reference"])
+    rc = main(
+        [
+            str(package_dir),
+            "--pose",
+            str(tmp_path / "pose.json"),
+            "--out",
+            str(tmp_path / "o"),
+            "--mode",
+            "nope",
+            "--backend",
+            "reference",
+        ]
+    )
     assert rc == 2 and "unknown mode" in capsys.readouterr().err
 
 
@@ -98,7 +162,12 @@ def test_frame_intrinsics_override_the_path_and_default_to_the_package():
 
 def test_pose_is_camera_to_world():
     R_c2w = np.array([[0, 0, 1], [0, 1, 0], [-1, 0, 0]], float)  # camera looks along world +x
-    doc = {"position": [1, 2, 3], "quaternion": matrix_to_quat(R_c2w).tolist(), "fov_y": 1.0, "size": [10, 10]}
+    doc = {
+        "position": [1, 2, 3],
+        "quaternion": matrix_to_quat(R_c2w).tolist(),
+        "fov_y": 1.0,
+        "size": [10, 10],
+    }
     cam = camera_path_from_doc(doc).cameras[0]
     np.testing.assert_allclose(cam.center, [1, 2, 3], atol=1e-12)
     np.testing.assert_allclose(cam.forward, [1, 0, 0], atol=1e-12)
