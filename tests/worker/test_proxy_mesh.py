@@ -47,8 +47,8 @@ def test_normals_face_the_cameras():
 def test_poisson_proxy_lies_on_the_wall():
     calib, samples = _wall_scene()
     out = proxy_mesh.run(proxy_mesh.Config(depth=5, trim=5.0), calib, samples)
-    assert out["method"] == "poisson"
-    V, F = out["proxy_vertices"], out["proxy_faces"]
+    assert out.method == "poisson"
+    V, F = out.vertices, out.faces
     assert V.dtype == np.float32 and F.dtype == np.int32 and len(F) > 50
     assert F.min() >= 0 and F.max() < len(V)
     # the surface stays on the wall where the data is (faces far from the points are dropped)
@@ -59,16 +59,16 @@ def test_poisson_proxy_lies_on_the_wall():
 def test_too_few_points_fall_back_to_depth_meshes():
     calib, samples = _wall_scene(n_cams=1, step=20)
     out = proxy_mesh.run(proxy_mesh.Config(min_points=1000), calib, samples)
-    assert out["method"] == "depth_meshes"
-    assert len(out["proxy_faces"]) > 0
-    np.testing.assert_allclose(out["proxy_vertices"][:, 2], 4.0, atol=1e-5)
+    assert out.method == "depth_meshes"
+    assert len(out.faces) > 0
+    np.testing.assert_allclose(out.vertices[:, 2], 4.0, atol=1e-5)
 
 
 def test_no_registered_camera_gives_an_empty_proxy():
     calib, samples = _wall_scene(n_cams=1)
     calib.cameras = [None]
     out = proxy_mesh.run(proxy_mesh.Config(), calib, samples)
-    assert out["method"] == "empty" and out["proxy_faces"].shape == (0, 3)
+    assert out.method == "empty" and out.faces.shape == (0, 3)
 
 
 def test_ply_round_trip(tmp_path):

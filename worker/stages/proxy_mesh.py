@@ -12,9 +12,8 @@ back to fused per-image depth meshes: each image's samples triangulated in image
 triangles across depth discontinuities dropped — the same construction as the `videomesh` baseline's
 meshes, concatenated. The result says which method produced it.
 
-Output (the package writer stores these two arrays as the extras of the same names):
-``{"proxy_vertices": (V, 3) float32 world points, "proxy_faces": (F, 3) int32}``, plus the scalar
-entries "method" ("poisson" | "depth_meshes" | "empty") — see `ProxyMesh`.
+Output: `ProxyMesh` (vertices (V, 3) float32 world points, faces (F, 3) int32, the method used); the
+package writer (worker.package_arrays) stores them as the extras "proxy_vertices" / "proxy_faces".
 """
 
 from __future__ import annotations
@@ -23,7 +22,6 @@ import logging
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -59,8 +57,19 @@ class Config:
     """Poisson threads."""
 
 
-ProxyMesh = dict[str, Any]
-"""{"proxy_vertices": (V, 3) float32, "proxy_faces": (F, 3) int32, "method": str, "n_points": int}."""
+@dataclass
+class ProxyMesh:
+    """The stage's output; worker.package_arrays stores `vertices`/`faces` as the package extras
+    "proxy_vertices" / "proxy_faces"."""
+
+    vertices: NDArray[np.float32]
+    """(V, 3) world points."""
+    faces: NDArray[np.int32]
+    """(F, 3) vertex indices."""
+    method: str
+    """"poisson" | "depth_meshes" (fallback) | "empty"."""
+    n_points: int
+    """Input points used."""
 
 
 def gather_points(
@@ -286,13 +295,13 @@ def run(config: Config, calibrate: Calibration, depth_samples: DepthSamples) -> 
             method = "empty"
     verts, faces = compact(verts, faces)
     log.info("proxy_mesh: %s, %d points → %d vertices, %d faces", method, len(points), len(verts), len(faces))
-    return {
-        "proxy_vertices": np.ascontiguousarray(verts, np.float32),
-        "proxy_faces": np.ascontiguousarray(faces, np.int32),
-        "method": method,
-        "n_points": int(len(points)),
-    }
+    return ProxyMesh(
+        vertices=np.ascontiguousarray(verts, np.float32),
+        faces=np.ascontiguousarray(faces, np.int32),
+        method=method,
+        n_points=int(len(points)),
+    )
 
 
 def stage(config: Config) -> Stage:
-    return Stage(name="proxy_mesh", config=config, deps=("calibrate", "depth_samples"), run=run, version="1")
+    return Stage(name="proxy_mesh", config=config, deps=("calibrate", "depth_samples"), run=run, version="2")
