@@ -211,19 +211,21 @@ def select_samples(sample_sp: NDArray[np.int64], xy: NDArray[np.float64], origin
     ci = np.clip(np.floor(local[:, 0]), 0, ncx - 1).astype(np.int64)
     cj = np.clip(np.floor(local[:, 1]), 0, shape[sp, 1] - 2).astype(np.int64)
     cell = cj * ncx + ci
-    rnd = np.random.default_rng(params.seed).random(len(cand))
-    order = np.lexsort((rnd, cell, sp))
-    sp_o, cell_o = sp[order], cell[order]
+    # random order, then stable integer sorts: by (superpixel, cell), then by (superpixel, rank in cell)
+    perm = np.random.default_rng(params.seed).permutation(len(cand))
+    sp_p, cell_p = sp[perm], cell[perm]
+    order = np.argsort(sp_p * (int(cell_p.max(initial=0)) + 1) + cell_p, kind="stable")
+    sp_o, cell_o = sp_p[order], cell_p[order]
     new_run = np.ones(len(order), bool)
     new_run[1:] = (sp_o[1:] != sp_o[:-1]) | (cell_o[1:] != cell_o[:-1])
     run_start = np.maximum.accumulate(np.where(new_run, np.arange(len(order)), 0))
     rank_in_cell = np.arange(len(order)) - run_start
-    order2 = np.lexsort((rnd[order], rank_in_cell, sp_o))
+    order2 = np.argsort(sp_o * (int(rank_in_cell.max(initial=0)) + 1) + rank_in_cell, kind="stable")
     sp2 = sp_o[order2]
     first = np.searchsorted(sp2, np.arange(S), side="left")
     rank_in_sp = np.arange(len(order2)) - first[sp2]
     keep = rank_in_sp < params.max_samples
-    chosen = cand[order][order2][keep]
+    chosen = cand[perm][order][order2][keep]
     counts = np.bincount(sp2[keep], minlength=S)
     offsets = np.zeros(S + 1, np.int64)
     np.cumsum(counts, out=offsets[1:])
@@ -334,8 +336,11 @@ def compute_image_warp(labels: NDArray[np.integer], sample_xy: NDArray[np.floati
         W, c = _solve_group(members, nx, ny, origin, z_all, sample_index, sample_offset, n_fit, n_data,
                             params)
         cond[members] = c
-        for b, s in enumerate(members):
-            operators[operator_offset[s]:operator_offset[s + 1]] = W[b, :, : n_fit[s]].ravel()
+        # scatter each (n_v, n_fit) block, row-major, to its offset (padding columns dropped)
+        nf_m = n_fit[members]
+        keep = np.broadcast_to(np.arange(W.shape[2])[None, None, :] < nf_m[:, None, None], W.shape)
+        bb, rr, cc = np.nonzero(keep)
+        operators[operator_offset[members][bb] + rr * nf_m[bb] + cc] = W[bb, rr, cc]
 
     warp = ImageWarp(
         grid_origin=np.where(usable_now[:, None], origin, 0).astype(np.float32),

@@ -117,4 +117,4 @@ def _merge(config: Config, parts: list[tuple[ImageWarp, dict[str, float]]], **_:
 def stage(config: Config) -> Stage:
     return Stage(name="warp_operators", config=config,
                  deps=("ingest", "calibrate", "superpixels", "depth_synthesis"),
-                 per_image=_per_image, merge=_merge, count=_count, version="1")
+                 per_image=_per_image, merge=_merge, count=_count, version="2")
