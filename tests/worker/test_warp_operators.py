@@ -301,3 +301,18 @@ def test_stage_options_reach_the_math():
     fine = _run_stage(warp_operators.Config(cell_size=4.0), deps)
     assert coarse.stats["triangles"] < fine.stats["triangles"]
     assert coarse.images[0].cell_size == 16.0
+
+
+@settings(max_examples=40, deadline=None)
+@given(n=st.integers(1, 4), jitter=st.sampled_from([0.0, 1e-9, 1e-3, 0.3, 5.0]),
+       base=st.tuples(st.floats(21, 38), st.floats(21, 38)), seed=st.integers(0, 2**31 - 1))
+def test_few_or_clustered_samples_stay_finite_and_well_conditioned(n, jitter, base, seed):
+    rng = np.random.default_rng(seed)
+    own = np.asarray(base) + jitter * rng.standard_normal((n, 2))
+    labels, xy, s = _with_neighbours(np.clip(own, 20, 39.4))
+    warp, stats = compute_image_warp(labels, xy, WarpParams())
+    assert np.all(np.isfinite(warp.operators)) and stats.worst_condition_number <= 1e6
+    assert warp.grid_shape[s, 0] > 0
+    z = as_complex(xy)
+    v = warped_vertices(warp, (1.2 - 0.4j) * z + 3)
+    assert np.abs(v - ((1.2 - 0.4j) * rest_grid(warp) + 3)).max() < 1e-2

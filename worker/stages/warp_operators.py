@@ -6,8 +6,9 @@ Synthesis.images[i].samples) and skips superpixels that synthesis flagged SP_UNU
 images get an empty warp (every superpixel unusable).
 
 Default cell size 10 px: with SLIC region size 20 most superpixels get 3×3 cells (16 vertices, 18
-triangles), ~17k triangles and ~2.9 MB of operators per 768×512 image — within the renderer's budget of
-~100k triangles for 4 images. See docs/dataset-format.md ("Warp operators") for the measurement.
+triangles): on fountain-P11 ~20k triangles and ~2.8 MB of operators per 768×512 image, ~0.1 s CPU —
+within the renderer's budget of ~100k triangles for 4 images, at 8 % more held-out error (p90) than
+7.5 px cells. See docs/dataset-format.md ("Warp operators") for the measurement and its command.
 """
 
 from __future__ import annotations
