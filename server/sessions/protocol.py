@@ -101,6 +101,11 @@ def scene_info(dataset_id: str, scene: LoadedScene, width: int, height: int, fov
                      fov_y=fov_y, max_width=settings.max_width, max_height=settings.max_height)
 
 
+def _log_task_failure(task: asyncio.Task[None]) -> None:
+    if not task.cancelled() and task.exception() is not None:
+        log.error("session task failed: %r", task.exception())
+
+
 class Session:
     """The protocol state of one connection."""
 
@@ -111,6 +116,10 @@ class Session:
         self.dataset_id = dataset_id
         self.settings = settings
         self.slot: NewestSlot[Pose] = NewestSlot()
+        # (browser-client change, issue 6) arrival of the pose before the newest one, rendered or not:
+        # "moving" compares against it, see _render_loop.
+        self._last_arrival_s: float | None = None
+        self._previous_arrival_s: float | None = None
         self.scene: LoadedScene | None = None
         self.mode = "ours"
         self.exclude: frozenset[int] = frozenset()
@@ -243,12 +252,10 @@ class Session:
             try:
                 await self._closed.wait()
             finally:
+                # No await here: this also runs when the session itself is being cancelled.
                 for task in tasks:
+                    task.add_done_callback(_log_task_failure)
                     task.cancel()
-                results = await asyncio.gather(*tasks, return_exceptions=True)
-                for r in results:
-                    if isinstance(r, Exception) and not isinstance(r, asyncio.CancelledError):
-                        log.error("session task failed: %r", r)
         finally:
             self.service.release(scene)
 
@@ -272,7 +279,9 @@ class Session:
         if isinstance(msg, Pose):
             if msg.eye != "mono" or msg.frustum is not None:
                 self.notes.add("eye/frustum not implemented: rendering the symmetric mono view")
-            self.slot.put(msg, time.monotonic(), _unix_ms())
+            now = time.monotonic()
+            self._previous_arrival_s, self._last_arrival_s = self._last_arrival_s, now
+            self.slot.put(msg, now, _unix_ms())
         elif isinstance(msg, SetViewport):
             problem = self._viewport(msg.width, msg.height, msg.fov_y, msg.intrinsics)
             if problem is not None:
@@ -307,7 +316,13 @@ class Session:
                         await self._render(resting, moving=False)
                         resting = None
                     continue
-                moving = self.quality.is_moving(pending.received_s, previous_s)
+                # (browser-client change, issue 6) compare with the arrival of the pose just before
+                # this one (possibly replaced unrendered), not with the last *rendered* pose: when a
+                # frame takes longer than the rest delay, the latter made a camera that keeps moving
+                # look resting, so every frame was rendered full size, slower still (~1 fps on llvmpipe).
+                newest = pending.received_s == self._last_arrival_s
+                follows_s = self._previous_arrival_s if newest else previous_s
+                moving = self.quality.is_moving(pending.received_s, follows_s)
                 previous_s = pending.received_s
                 reduced = await self._render(pending, moving)
                 resting = pending if reduced else None

@@ -94,7 +94,8 @@ export function uploadPhotoset(files, camerasFile, onProgress, name = "") {
   return new Promise((resolve, reject) => {
     const form = new FormData();
     for (const f of files) form.append("files", f, f.name);
-    if (camerasFile) form.append("cameras", camerasFile, camerasFile.name);
+    // Known cameras travel as one more "files" part; the server recognises the name cameras.json.
+    if (camerasFile) form.append("files", camerasFile, "cameras.json");
     if (name) form.append("name", name);
     const xhr = new XMLHttpRequest();
     xhr.open("POST", "/v1/photosets");
@@ -187,11 +188,13 @@ export async function followJobEvents(jobId, onEvent, signal) {
           if (ev.data === null) continue;
           let data;
           try { data = JSON.parse(ev.data); } catch { data = { message: ev.data }; }
+          if (ev.event === "error") throw new ApiError(0, data.detail || data.message || "job event stream error");
           if (onEvent(data, ev.event) === true) { stop = true; break; }
         }
       }
     } catch (err) {
       if (signal && signal.aborted) return;
+      if (err instanceof ApiError) throw err;
     } finally {
       try { reader.cancel(); } catch { /* already closed */ }
     }

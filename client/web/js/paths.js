@@ -165,8 +165,7 @@ export class PathController {
         this._status(`rendering MP4… ${Math.round((j.progress || 0) * 100)} %`);
       });
       if (done.state !== "succeeded") throw new Error(done.error || `render job ${done.state}`);
-      const url = done.result && (done.result.video || done.result.url);
-      if (!url) throw new Error("the render job finished without a video URL");
+      const url = (done.result && (done.result.video || done.result.url)) || `/v1/jobs/${done.id}/video`;
       const blob = await this.api.fetchBlob(url);
       downloadBlob(blob, `walkthrough-${this.viewer.datasetId}.mp4`);
       this._status(`MP4 ready (${(blob.size / 1e6).toFixed(1)} MB)`);

@@ -1,9 +1,13 @@
 // The walkthrough viewer: streamed JPEG frames on a canvas, mouse/keyboard/touch controls, HUD.
 //
 // Pose flow: every animation frame the controls update the pose; a Pose message goes out when the
-// pose changed and fewer than MAX_IN_FLIGHT poses await their frame (the server renders only the
-// newest pose, and so do we: no queue builds up on a slow link). A frame answering seq s settles
-// every pose ≤ s. If nothing comes back for STALL_MS we send anyway (a frame may have been dropped).
+// pose changed and fewer than MAX_IN_FLIGHT poses await their frame. A frame answering seq s settles
+// every pose ≤ s (the server skips poses replaced by newer ones). While the pose keeps changing we
+// also send at least every REFRESH_MS even with MAX_IN_FLIGHT outstanding: the server keeps only the
+// newest pending pose (a newer one replaces it, nothing queues), and poses arriving closer than its
+// rest delay (150 ms) are what tells it the camera is moving, so that it renders reduced frames;
+// waiting for slow frames before sending would make it see a resting camera and render full-size
+// frames, slower still. This also recovers from a frame lost in a reconnect.
 
 import { getToken } from "./api.js";
 import { Connection } from "./connection.js";
@@ -14,7 +18,7 @@ import {
 } from "./pose.js";
 
 export const MAX_IN_FLIGHT = 2;
-const STALL_MS = 700;
+export const REFRESH_MS = 80;
 const MAX_VIEWPORT_PIXELS = 1280 * 720;
 const LOOK_KEYS_RAD_PER_S = 1.4;
 
@@ -352,7 +356,7 @@ export class Viewer {
     if (!this.conn.connected || !this.scene || this.awaitingScene || !this.pose) return false;
     if (this.conn.bufferedAmount > 0) return false;
     const inFlight = this.lastSentSeq - this.lastSettledSeq;
-    return inFlight < MAX_IN_FLIGHT || now - Math.max(this.lastSendTime, this.lastFrameTime) > STALL_MS;
+    return inFlight < MAX_IN_FLIGHT || now - this.lastSendTime >= REFRESH_MS;
   }
 
   _sendPose(now) {
