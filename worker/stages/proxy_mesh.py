@@ -35,12 +35,13 @@ log = logging.getLogger(__name__)
 
 @dataclass(frozen=True)
 class Config:
-    max_points: int = 200_000
+    max_points: int = 120_000
     """Points given to Poisson (uniformly subsampled above this)."""
     knn: int = 16
     """Neighbours of the PCA normal estimate."""
-    depth: int = 9
-    """Poisson octree depth (resolution ≈ scene extent / 2^depth); time and faces grow ~4× per level."""
+    depth: int = 8
+    """Poisson octree depth (resolution ≈ scene extent / 2^depth); time and faces grow ~3–4× per level
+    (100k points, 1 thread, loaded 2-core machine: depth 8 5.1 s, depth 9 16.9 s)."""
     trim: float = 7.0
     """COLMAP's density trim: higher removes more low-density (extrapolated) surface."""
     point_weight: float = 1.0
@@ -53,8 +54,9 @@ class Config:
     """Fallback meshes: a triangle whose (z_max − z_min)/z_min exceeds this is dropped."""
     fallback_max_samples: int = 20_000
     """Fallback meshes: samples triangulated per image."""
-    threads: int = 2
-    """Poisson threads."""
+    threads: int = 1
+    """Poisson (OpenMP) threads. On the shared 2-core machines 2 threads were 7× slower than 1 (depth 7,
+    100k points: 17.9 s vs 2.5 s) — the threads spin while the other core is busy."""
 
 
 @dataclass
