@@ -127,7 +127,7 @@ class RenderConfig:
     """Multigrid levels of the hole filling (coarsest level at most a few pixels)."""
     poisson_iterations: int = 4
     """Jacobi sweeps per level (the coarsest gets `poisson_coarse_iterations`)."""
-    poisson_coarse_iterations: int = 32
+    poisson_coarse_iterations: int = 16
     """Jacobi sweeps on the coarsest level."""
 
 
@@ -318,8 +318,9 @@ def create_renderer(package: Package, backend: str = "gl", config: RenderConfig 
 def _warm_up(renderer: EngineRenderer, package: Package) -> None:
     """Two tiny frames so that the driver compiles every shader variant now, not in the first frame."""
     cam = package.images[0].camera.scaled(64, 48)
-    everyone = frozenset(range(len(package.images)))
-    for exclude in (frozenset(), everyone):  # warp + blend; then no camera at all → hole filling
-        frame = renderer.render(RenderRequest(camera=cam, mode="ours", exclude=exclude))
+    back = renderer.state.scene_depth * 0.5  # stepped back: the photo's borders show → hole filling
+    cam_back = Camera(K=cam.K, R=cam.R, t=cam.t + np.array([0.0, 0.0, back]), width=64, height=48)
+    for c in (cam, cam_back):
+        frame = renderer.render(RenderRequest(camera=c, mode="ours"))
         if "error" in frame.stats:
             log.warning("GL warm-up frame failed: %s", frame.stats["error"])

@@ -15,7 +15,7 @@ import moderngl
 import numpy as np
 
 from server.render.engine import Frame, RendererState, RenderRequest, register_mode
-from server.render.reference import warp_selected
+from server.render.reference import empty_frame, warp_selected
 
 MAX_LAYERS = 4
 
@@ -29,6 +29,8 @@ def render_ours_gl(state: RendererState, request: RenderRequest, drop_synthesize
     W, H = cam.width, cam.height
     cams, warped, timings = warp_selected(state, request, drop_synthesized)
     cams, warped = cams[:MAX_LAYERS], warped[:MAX_LAYERS]
+    if not any(w.n_triangles for w in warped):
+        return empty_frame(request, "gl", cams, timings)
     targets = gl.targets(W, H)
     near = cfg.near_fraction * state.scene_depth
 

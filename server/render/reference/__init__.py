@@ -57,11 +57,29 @@ def to_uint8(rgb: np.ndarray) -> np.ndarray:
     )
 
 
+def empty_frame(request: RenderRequest, backend: str, cams: list[int], timings: dict[str, float]) -> Frame:
+    """Nothing of any selected image lands in the view (behind, looking away): black, all hole, and no
+    hole filling (there is nothing to interpolate from)."""
+    cam = request.camera
+    stats: dict[str, Any] = {
+        "timings_ms": {**timings, "warp": timings.get("warp_cpu", 0.0), "blend": 0.0, "holes": 0.0},
+        "hole_fraction": 1.0,
+        "holes_ran": False,
+        "cameras_used": cams,
+        "mode": request.mode,
+        "backend": backend,
+        "n_triangles": 0,
+    }
+    return Frame(rgb=np.zeros((cam.height, cam.width, 3), np.uint8), stats=stats)
+
+
 def render_ours(state: RendererState, request: RenderRequest, drop_synthesized: bool = False) -> Frame:
     """The 3-pass local-warp renderer, numpy path."""
     cam = request.camera
     cfg = state.config
     cams, warped, timings = warp_selected(state, request, drop_synthesized)
+    if not any(w.n_triangles for w in warped):
+        return empty_frame(request, "reference", cams, timings)
     t0 = time.perf_counter()
     layers = [
         rasterize(
