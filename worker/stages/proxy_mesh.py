@@ -46,8 +46,10 @@ class Config:
     """COLMAP's density trim: higher removes more low-density (extrapolated) surface."""
     point_weight: float = 1.0
     """Screening weight of the points (0 = unscreened Poisson)."""
-    max_face_distance: float = 6.0
-    """Faces whose centroid is farther than this × the median point spacing from all points are dropped."""
+    max_face_distance: float = 30.0
+    """Faces whose centroid is farther than this × the median point spacing from all points are dropped
+    (fountain-P11: 6 left the ground uncovered, proxy coverage of the views 0.53–0.79; 30 gives 0.68–0.94,
+    about what no filter gives: COLMAP's trim already removes most extrapolated surface)."""
     min_points: int = 100
     """Below this many points Poisson is not attempted (fallback)."""
     fallback_relative_depth_step: float = 0.1

@@ -6,6 +6,7 @@ coordinates follow proto.cameras (centres at integers).
 
 from __future__ import annotations
 
+import time
 from typing import Any
 
 import cv2
@@ -13,7 +14,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from proto.cameras import Camera
-from server.render.engine import Frame
+from server.render import poisson
+from server.render.engine import Frame, RenderConfig
 
 F32 = NDArray[np.float32]
 F64 = NDArray[np.float64]
@@ -111,16 +113,40 @@ def best_two_blend(colors: F32, penalty: F64, epsilon: float = 1e-3) -> tuple[F3
     return rgb, covered, weights
 
 
-def to_frame(rgb: F32, covered: NDArray[np.bool_], camera: Camera, stats: dict[str, Any]) -> Frame:
-    """A Frame from float colours (H·W, 3) or (H, W, 3) in [0, 1] and the covered mask; fills the
-    standard stats (hole_fraction = uncovered fraction, holes_ran False: baselines do not fill holes)
-    plus "covered" (the (H, W) bool mask, used by evaluation)."""
+def to_frame(
+    rgb: F32,
+    covered: NDArray[np.bool_],
+    camera: Camera,
+    stats: dict[str, Any],
+    config: RenderConfig | None = None,
+) -> Frame:
+    """A Frame from float colours (H·W, 3) or (H, W, 3) in [0, 1] and the covered mask.
+
+    With `config`, holes are filled by the same multigrid Poisson fill as "ours" (server.render.poisson,
+    the config's levels/iterations), so "all pixels" metrics compare like with like; the covered-pixel
+    metrics exclude them. Fills the standard stats (hole_fraction = uncovered fraction, holes_ran) plus
+    "covered" (the (H, W) bool mask, used by evaluation) and "implementation": "reference"."""
     h, w = camera.height, camera.width
     img = np.clip(np.nan_to_num(np.asarray(rgb, np.float32).reshape(h, w, 3), nan=0.0), 0.0, 1.0)
     cov = np.asarray(covered, bool).reshape(h, w)
     out = dict(stats)
-    out.setdefault("hole_fraction", float(1.0 - cov.mean()) if cov.size else 1.0)
-    out.setdefault("holes_ran", False)
+    hole_fraction = float(1.0 - cov.mean()) if cov.size else 1.0
+    holes_ran = config is not None and 0.0 < hole_fraction < 1.0
+    if holes_ran:
+        assert config is not None
+        t0 = time.perf_counter()
+        img = np.clip(
+            poisson.fill_holes(
+                img, cov, config.poisson_levels, config.poisson_iterations, config.poisson_coarse_iterations
+            ),
+            0.0,
+            1.0,
+        )
+        timings = dict(out.get("timings_ms") or {})
+        timings["holes"] = (time.perf_counter() - t0) * 1e3
+        out["timings_ms"] = timings
+    out.setdefault("hole_fraction", hole_fraction)
+    out["holes_ran"] = holes_ran
     out["implementation"] = "reference"
     out["covered"] = cov
     return Frame(rgb=(img * 255.0 + 0.5).astype(np.uint8), stats=out)

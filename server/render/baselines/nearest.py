@@ -211,4 +211,4 @@ def render_nearest(
         "n_triangles": 0,
         "timings_ms": {"select": (t_setup - t0) * 1e3, "warp": (t_end - t_setup) * 1e3},
     }
-    return to_frame(rgb, covered, cam, stats)
+    return to_frame(rgb, covered, cam, stats, state.config)

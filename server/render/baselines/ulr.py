@@ -182,4 +182,4 @@ def render_ulr(state: RendererState, request: RenderRequest, config: ULRConfig =
             "blend": (t_end - t_proxy) * 1e3,
         },
     }
-    return to_frame(rgb, covered, cam, stats)
+    return to_frame(rgb, covered, cam, stats, state.config)

@@ -155,4 +155,4 @@ def render_videomesh(
             "blend": (t_end - t_warp) * 1e3,
         },
     }
-    return to_frame(rgb, covered, cam, stats)
+    return to_frame(rgb, covered, cam, stats, state.config)

@@ -117,3 +117,28 @@ def test_videomesh_drops_triangles_across_a_depth_discontinuity():
     cam = Camera(K=im.camera.K, R=im.camera.R, t=im.camera.t, width=64, height=48)
     z = cam.world_to_camera(mesh.vertices)[:, 2][mesh.faces]
     assert ((z.max(1) - z.min(1)) < 1e-3).all()
+
+
+def test_baseline_holes_are_filled_like_ours_and_reported(renderer):
+    cam = camera_at(0.25)
+    frame = renderer.render(RenderRequest(camera=cam, mode="videomesh", exclude=frozenset({2})))
+    holes = ~frame.stats["covered"]
+    assert holes.any() and frame.stats["holes_ran"]
+    assert frame.stats["hole_fraction"] == pytest.approx(holes.mean())
+    assert frame.rgb[holes].max() > 0  # filled, not left black
+
+
+def test_nearest_homography_agrees_with_per_pixel_ray_casting():
+    from server.render.baselines.common import pixel_grid, sample_photo
+    from server.render.baselines.nearest import image_plane, project_through_plane, warp_through_plane
+
+    pk = make_package()
+    src = pk.images[1]
+    novel = camera_at(0.3, yaw=0.2)
+    plane = image_plane(src)
+    col_h, valid_h = warp_through_plane(src.photo, novel, src.camera, plane)
+    uv = project_through_plane(novel, src.camera, plane, pixel_grid(novel.width, novel.height))
+    col_r, valid_r = sample_photo(src.photo, uv)
+    assert (valid_h != valid_r).mean() < 0.01
+    both = valid_h & valid_r
+    assert np.abs(col_h[both] - col_r[both]).max() < 2.5 / 255
