@@ -136,3 +136,44 @@ def test_plane_homography_agrees_with_projection() -> None:
     Hm = densify.plane_homography(ref, src, 4.0)
     p = np.column_stack([uv, np.ones(3)]) @ Hm.T
     assert np.allclose(p[:, :2] / p[:, 2:], expected, atol=1e-9)
+
+
+@pytest.mark.slow
+def test_synthetic_street_depth_matches_ground_truth(tmp_path) -> None:
+    """Known cameras isolate MVS error: median relative error ≤ 2 %, > 10 % errors ≤ 3 % of samples,
+    and trees (class 3) mostly left empty (≤ 20 % of their pixels)."""
+    import json
+    from pathlib import Path
+
+    from PIL import Image
+
+    from worker.artifacts import SOURCE_MVS
+    from worker.build import make_pipeline
+
+    synth_cli = pytest.importorskip("worker.synthetic.cli", reason="synthetic simulator not available")
+    spec = tmp_path / "spec.json"
+    spec.write_text(json.dumps({"preset": "street", "n_novel_on_path": 0, "novel_off_path": []}))
+    scene = tmp_path / "street"
+    assert synth_cli.main([str(spec), str(scene)]) == 0
+    pipe = make_pipeline(scene / "images", tmp_path / "out", scene / "cameras.json", until="depth_samples")
+    res = pipe.run(until="depth_samples")
+    rel, tree_cover = [], []
+    for i, name in enumerate(res["ingest"].names):
+        stem = Path(name).stem
+        gt = np.load(scene / "depth" / f"{stem}.npy")
+        sem = np.asarray(Image.open(scene / "semantics" / f"{stem}.png"))
+        s = res["depth_samples"].images[i]
+        mvs = s.source == SOURCE_MVS
+        x, y = np.rint(s.xy[mvs]).astype(int).T
+        g = gt[y, x]
+        ok = np.isfinite(g) & (g > 0)
+        rel.append(np.abs(s.depth[mvs][ok] - g[ok]) / g[ok])
+        dense = res["densify"].depth[i]
+        tree = sem == 3
+        if tree.any():
+            tree_cover.append(((dense > 0) & tree).sum() / tree.sum())
+    r = np.concatenate(rel)
+    assert len(r) > 10_000
+    assert np.median(r) <= 0.02
+    assert (r > 0.10).mean() <= 0.03, f"{(r > 0.10).mean():.1%} of MVS samples are > 10 % off"
+    assert tree_cover and max(tree_cover) <= 0.20
