@@ -65,10 +65,12 @@ def main() -> None:
     sky_ran, sky_reasons = [], []
     sky_tp = sky_gt = sky_fp = sky_neg = 0
     superpixel_counts = []
+    cams = pipe.result("calibrate").cameras
     for i, name in enumerate(ing.names):
         img, sp, smp = ing.images[i], sps.images[i], samples.images[i]
         superpixel_counts.append(sp.count)
-        sk = sky.detect_sky(img, sp, smp, sky_cfg)
+        nb = [(ing.images[j], cams[j]) for j in sky.nearest_views(i, cams, sky_cfg.consistency_views)]
+        sk = sky.detect_sky(img, sp, smp, sky_cfg, camera=cams[i], neighbours=[(a, c) for a, c in nb if c])
         sky_times.append(sk.time_s)
         sky_ran.append(sk.ran)
         sky_reasons.append(sk.reason)
@@ -112,7 +114,6 @@ def main() -> None:
         "images": len(ing.names),
         "superpixels_median": float(np.median(superpixel_counts)),
         "image_size": list(ing.images[0].shape[:2]) if ing.images else [],
-        "config": {"depth_synthesis": vars(syn_cfg), "sky": vars(sky_cfg)},
         **totals,
         "filled_fraction": totals["filled"] / totals["targets"] if totals["targets"] else 1.0,
         "synthesis_time_median_s": float(np.median(times)),
@@ -132,7 +133,8 @@ def main() -> None:
         })
     targets_per_image = totals["targets"] / max(len(ing.names), 1)
     out["targets_per_image"] = targets_per_image
-    print(json.dumps(out, indent=1, default=str))
+    out["config"] = {"depth_synthesis": vars(syn_cfg), "sky": vars(sky_cfg)}
+    print(json.dumps(out, default=str))
 
 
 if __name__ == "__main__":

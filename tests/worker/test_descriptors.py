@@ -38,11 +38,16 @@ def test_chi2_zero_for_same_colour_and_one_for_disjoint_colours():
     np.testing.assert_allclose(chi2_pairs(h[[0, 0]], h[[1, 2]]), d[0, [1, 2]])
 
 
-def test_chi2_matrix_chunking_matches_unchunked():
+def test_chi2_matrix_matches_the_definition_on_sparse_histograms():
     rng = np.random.default_rng(1)
-    a = rng.random((37, 12))
-    b = rng.random((23, 12))
-    np.testing.assert_allclose(chi2_matrix(a, b, max_elements=50), chi2_matrix(a, b))
+    a = rng.random((37, 12)) * (rng.random((37, 12)) < 0.3)
+    b = rng.random((23, 12)) * (rng.random((23, 12)) < 0.3)
+    a[0] = 0  # an empty superpixel
+    a[1:] /= np.maximum(a[1:].sum(axis=1, keepdims=True), 1e-12)
+    b /= np.maximum(b.sum(axis=1, keepdims=True), 1e-12)
+    b[b.sum(axis=1) == 0, 0] = 1.0
+    want = chi2_pairs(a[:, None, :], b[None, :, :])
+    np.testing.assert_allclose(chi2_matrix(a, b), want, atol=1e-12)
 
 
 def test_empty_superpixel_and_zero_bins_are_finite():

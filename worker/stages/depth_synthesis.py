@@ -98,17 +98,16 @@ def _csr(groups: IntArray, count: int) -> tuple[IntArray, IntArray]:
     return order, offsets
 
 
-def random_members(items: IntArray, groups: IntArray, n: int,
-                   rng: np.random.Generator) -> tuple[IntArray, IntArray]:
-    """Up to `n` items of each group, drawn at random without replacement → (items, groups), grouped."""
-    if items.size == 0 or n <= 0:
-        return items[:0], groups[:0]
-    order = np.lexsort((rng.random(items.size), groups))
-    g = groups[order]
-    first = np.r_[True, g[1:] != g[:-1]]
-    start = np.maximum.accumulate(np.where(first, np.arange(g.size), 0))
-    keep = (np.arange(g.size) - start) < n
-    return items[order][keep], g[keep]
+def random_pixels(pixels: IntArray, offsets: IntArray, group: int, n: int, rng: np.random.Generator,
+                  allowed: NDArray[np.bool_] | None = None) -> IntArray:
+    """Up to `n` distinct random pixels of one superpixel, from its run `pixels[offsets[g]:offsets[g+1]]`
+    of the pixel list grouped by superpixel, optionally only where `allowed` (flat (H·W,) mask)."""
+    members = pixels[offsets[group]:offsets[group + 1]]
+    if allowed is not None:
+        members = members[allowed[members]]
+    if members.size <= n:
+        return members
+    return members[rng.choice(members.size, size=n, replace=False)]
 
 
 def sample_pixels(samples: ImageSamples, shape: tuple[int, int]) -> tuple[IntArray, NDArray[np.bool_]]:
@@ -197,6 +196,7 @@ def synthesize_image(image: NDArray[np.uint8], sp: ImageSuperpixels, samples: Im
     pix, ok = sample_pixels(samples, (h, w))
     sample_sp = np.where(ok, flat_labels[pix], -1)
 
+    pixels, pix_off = _csr(flat_labels, n)  # pixel ids grouped by superpixel
     flags = np.zeros(n, dtype=np.uint8)
     target = target_mask(labels, samples, config.target_fraction, n)
 
@@ -209,8 +209,11 @@ def synthesize_image(image: NDArray[np.uint8], sp: ImageSuperpixels, samples: Im
         is_sky = target & (sky_count > 0.5 * area)
         flags[is_sky] |= SP_SKY
         target &= ~is_sky
-        cand = np.flatnonzero(sky_mask.reshape(-1) & is_sky[flat_labels])
-        picked, sky_sp = random_members(cand, flat_labels[cand], config.samples_per_target, rng)
+        flat_sky = sky_mask.reshape(-1)
+        picks = [random_pixels(pixels, pix_off, s, config.samples_per_target, rng, flat_sky)
+                 for s in np.flatnonzero(is_sky)]
+        picked = np.concatenate(picks) if picks else np.zeros(0, np.int64)
+        sky_sp = flat_labels[picked]
         sky_xy = np.stack([picked % w, picked // w], axis=1).astype(np.float64)
         sky_d = np.full(picked.size, sky_depth)
     flags[target] |= SP_TARGET
@@ -227,11 +230,6 @@ def synthesize_image(image: NDArray[np.uint8], sp: ImageSuperpixels, samples: Im
     has_depth = np.bincount(sources.sp, minlength=n) > 0
 
     targets = np.flatnonzero(target)
-    # Random pixels of each target, chosen once (deterministic for the seed).
-    tgt_pix_all = np.flatnonzero(target[flat_labels])
-    tgt_pix, tgt_grp = random_members(tgt_pix_all, flat_labels[tgt_pix_all], config.samples_per_target, rng)
-    tgt_order, tgt_off = _csr(tgt_grp, n)
-    tgt_pix = tgt_pix[tgt_order]
 
     filled = np.zeros(n, dtype=bool)
     synth_xy: list[FloatArray] = []
@@ -263,7 +261,7 @@ def synthesize_image(image: NDArray[np.uint8], sp: ImageSuperpixels, samples: Im
                 if not accepted:
                     continue
                 t = targets[r]
-                px = tgt_pix[tgt_off[t]:tgt_off[t + 1]]
+                px = random_pixels(pixels, pix_off, t, config.samples_per_target, rng)
                 x = np.stack([px % w, px // w], axis=1).astype(np.float64)
                 d = interpolate_inverse_depth(x, s_xy[idx], s_d[idx], p, config.min_pixel_distance)
                 new_xy.append(x)
