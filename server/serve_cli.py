@@ -113,7 +113,7 @@ def main(argv: list[str]) -> int:
             print(f"dev token: {dev_token}", flush=True)
             print(f"open: {url}/?token={dev_token}", flush=True)
         app = create_app(settings, tasks)
-        uvicorn.run(app, host=args.host, port=args.port, log_level=args.log_level, ws="websockets")
+        uvicorn.run(app, host=args.host, port=args.port, log_level=args.log_level, ws="websockets-sansio")
     finally:
         reaper.stop()
         if child is not None:

@@ -60,7 +60,7 @@ def append_log(rec: dict[str, Any], line: str) -> None:
 
 
 def log_tail(storage: Storage, rec: dict[str, Any], n: int = LOG_TAIL_LINES) -> list[str]:
-    """The last `n` lines of the job's build.log (or the record's own log when there is none)."""
+    """The record's own events (retries, takeovers, failure), then the last `n` lines of build.log."""
     path = storage.job_dir(rec["id"]) / "build" / "build.log"
     lines: list[str] = []
     with contextlib.suppress(OSError):
@@ -69,7 +69,7 @@ def log_tail(storage: Storage, rec: dict[str, Any], n: int = LOG_TAIL_LINES) -> 
             size = f.tell()
             f.seek(max(0, size - 64 * 1024))
             lines = f.read().decode("utf-8", "replace").splitlines()[-n:]
-    return (list(rec.get("log") or []) + lines)[-n:]
+    return list(rec.get("log") or [])[-n:] + lines[-n:]
 
 
 def lease_is_stale(rec: dict[str, Any], at_ms: float | None = None) -> bool:
@@ -211,7 +211,6 @@ class JobRunner:
                 append_log(rec, "".join(traceback.format_exception_only(type(e), e)).strip())
             if permanent or int(rec.get("attempts", 0)) >= self.settings.job_max_attempts:
                 _fail(rec, message)
-                rec["log"] = log_tail(self.storage, rec)
             else:
                 append_log(rec, f"transient failure, will retry: {message}")
                 rec["state"] = "queued"
@@ -279,7 +278,6 @@ class JobRunner:
         def done(r: dict[str, Any]) -> None:
             r.update(state="succeeded", stage="done", progress=1.0, dataset_id=jid, lease=None,
                      finished_ms=now_ms(), timings=manifest.get("timings", {}), error=None)
-            r["log"] = log_tail(self.storage, r)
 
         self._owned_update(jid, owner, done)
         log.info("job %s succeeded: dataset %s", jid, jid)
@@ -424,7 +422,6 @@ class JobRunner:
                     return
                 if timed_out:
                     _fail(r, f"timed out after {self.settings.job_timeout_s:.0f} s")
-                    r["log"] = log_tail(self.storage, r)
                     action["a"] = "failed"
                     return
                 if not lease_is_stale(r):
@@ -433,7 +430,6 @@ class JobRunner:
                 if int(r.get("attempts", 0)) >= self.settings.job_max_attempts:
                     _fail(r, f"worker {owner} lost and no attempts left "
                              f"({self.settings.job_max_attempts})")
-                    r["log"] = log_tail(self.storage, r)
                     action["a"] = "failed"
                     return
                 append_log(r, f"worker {owner} stopped renewing its lease; re-enqueued")
