@@ -211,7 +211,7 @@ def synthesize_image(image: NDArray[np.uint8], sp: ImageSuperpixels, samples: Im
         target &= ~is_sky
         flat_sky = sky_mask.reshape(-1)
         picks = [random_pixels(pixels, pix_off, s, config.samples_per_target, rng, flat_sky)
-                 for s in np.flatnonzero(is_sky)]
+                 for s in np.flatnonzero(is_sky).tolist()]
         picked = np.concatenate(picks) if picks else np.zeros(0, np.int64)
         sky_sp = flat_labels[picked]
         sky_xy = np.stack([picked % w, picked // w], axis=1).astype(np.float64)
