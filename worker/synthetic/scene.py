@@ -399,7 +399,7 @@ def _tree(trunks: MeshBuilder, leaves: MeshBuilder, rng: np.random.Generator, x:
     )
     radius = rng.uniform(1.3, 1.8)
     centre = np.array([x, y, trunk_h + radius * 0.8])
-    n_clusters, per_cluster = 16, 40
+    n_clusters, per_cluster = 16, 90
     dirs = rng.normal(size=(n_clusters, 3))
     dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
     cluster_c = centre + dirs * (radius * rng.uniform(0.3, 0.85, (n_clusters, 1))) * np.array([1.0, 1.0, 0.8])
@@ -409,7 +409,7 @@ def _tree(trunks: MeshBuilder, leaves: MeshBuilder, rng: np.random.Generator, x:
     a /= np.linalg.norm(a, axis=1, keepdims=True)
     bvec = np.cross(a, rng.normal(size=(n, 3)))
     bvec /= np.maximum(np.linalg.norm(bvec, axis=1, keepdims=True), 1e-9)
-    size = rng.uniform(0.14, 0.26, (n, 1))
+    size = rng.uniform(0.10, 0.18, (n, 1))
     ha, hb = a * size * 0.5, bvec * size
     corners = np.stack([pts - ha - hb, pts + ha - hb, pts + ha + hb, pts - ha + hb], axis=1)  # (n, 4, 3)
     normal = np.cross(a, bvec)

@@ -198,3 +198,15 @@ def test_cli_renders_a_preset_and_rejects_bad_input(
     assert "neither a preset" in capsys.readouterr().err
     (tmp_path / "other" / "images").mkdir(parents=True)
     assert synth_main(["tiny", str(tmp_path / "other")]) == 2  # refuses to clobber a non-synthetic folder
+
+
+def test_tiny_is_reconstructable_by_pycolmap(synthetic_tiny: SceneOutput, tmp_path: Path) -> None:
+    """The fast-test preset must still work with real SfM: ≥ 5 of its 6 photos register."""
+    pycolmap = pytest.importorskip("pycolmap")
+    db = tmp_path / "db.db"
+    images = synthetic_tiny.images_dir
+    pycolmap.extract_features(db, images)
+    pycolmap.match_exhaustive(db)
+    maps = pycolmap.incremental_mapping(db, images, tmp_path)
+    assert maps, "pycolmap found no reconstruction"
+    assert max(m.num_reg_images() for m in maps.values()) >= 5
