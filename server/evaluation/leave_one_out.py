@@ -58,6 +58,8 @@ class View:
     kind: str = "leave_one_out"
     index: int = -1
     """Input image index for leave-one-out views; −1 for novel views."""
+    detail: dict[str, Any] = field(default_factory=dict)
+    """Copied into the view's report rows (e.g. a novel view's "offset" from the path, metres)."""
 
 
 @dataclass
@@ -134,17 +136,25 @@ def novel_views(package: Package, novel_dir: Path) -> list[View]:
         )
     s, R, t = gt_to_package_transform(package, load_cameras_json(str(capture_json)))
     kinds: dict[str, str] = {}
+    offsets: dict[str, Any] = {}
     scene_json = novel_dir.parent / "scene.json"
     if scene_json.is_file():
         doc = json.loads(scene_json.read_text(encoding="utf-8"))
         kinds = {v["file"]: str(v.get("kind", "novel")) for v in doc.get("novel_views", [])}
+        offsets = {v["file"]: v["offset"] for v in doc.get("novel_views", []) if "offset" in v}
     views = []
     for name, cam in sorted(load_cameras_json(str(novel_dir / "cameras.json")).items()):
         truth = read_rgb(novel_dir / "images" / name)
         if truth.shape[:2] != (cam.height, cam.width):
             cam = cam.scaled(truth.shape[1], truth.shape[0])
         views.append(
-            View(name=name, camera=transform_camera(cam, s, R, t), truth=truth, kind=kinds.get(name, "novel"))
+            View(
+                name=name,
+                camera=transform_camera(cam, s, R, t),
+                truth=truth,
+                kind=kinds.get(name, "novel"),
+                detail={"offset": offsets[name]} if name in offsets else {},
+            )
         )
     return views
 
@@ -172,6 +182,7 @@ def fit_view(view: View, max_side: int | None) -> View:
         exclude=view.exclude,
         kind=view.kind,
         index=view.index,
+        detail=view.detail,
     )
 
 
@@ -209,6 +220,7 @@ def score_views(
                 "view": view.name,
                 "index": view.index,
                 "kind": view.kind,
+                **view.detail,
                 "mode": mode,
                 **scores,
                 "frame_ms": round(wall_ms, 2),
@@ -262,6 +274,14 @@ def time_modes(
     return out
 
 
+def group_key(row: dict[str, Any]) -> str:
+    """The row's view kind, with the distance from the path for off-path views ("off_path 2.0 m")."""
+    off = row.get("offset")
+    if row["kind"] == "off_path" and off is not None:
+        return f"off_path {float(np.linalg.norm(np.asarray(off, float))):.1f} m"
+    return str(row["kind"])
+
+
 def summarise(
     rows: list[dict[str, Any]], timings: dict[str, dict[str, Any]], modes: tuple[str, ...]
 ) -> dict[str, Any]:
@@ -274,17 +294,13 @@ def summarise(
         entry["n_errors"] = sum(1 for r in mrows if "error" in r)
         entry.update(timings.get(mode, {"frame_ms_median_800x600": None}))
         summary[mode] = entry
-    kinds = sorted({r["kind"] for r in rows})
-    by_kind = {
-        k: {
-            m: {
-                **mean_scores([r for r in rows if r["mode"] == m and r["kind"] == k], SCORE_KEYS),
-                "n_views": sum(1 for r in rows if r["mode"] == m and r["kind"] == k),
-            }
-            for m in modes
-        }
-        for k in kinds
-    }
+    kinds = sorted({group_key(r) for r in rows})
+    by_kind = {}
+    for k in kinds:
+        by_kind[k] = {}
+        for m in modes:
+            sel = [r for r in rows if r["mode"] == m and group_key(r) == k]
+            by_kind[k][m] = {**mean_scores(sel, SCORE_KEYS), "n_views": len(sel)}
     return {"modes": summary, "by_kind": by_kind}
 
 
