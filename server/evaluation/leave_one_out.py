@@ -295,7 +295,7 @@ def summarise(
         entry.update(timings.get(mode, {"frame_ms_median_800x600": None}))
         summary[mode] = entry
     kinds = sorted({group_key(r) for r in rows})
-    by_kind = {}
+    by_kind: dict[str, dict[str, Any]] = {}
     for k in kinds:
         by_kind[k] = {}
         for m in modes:
