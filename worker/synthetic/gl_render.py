@@ -175,10 +175,16 @@ class SceneRenderer:
         self._sky_vao = ctx.vertex_array(self._sky_prog, [(ctx.buffer(tri.tobytes()), "2f", "in_ndc")])
         self._prog["u_sun"].value = tuple(float(v) for v in scene.sun / np.linalg.norm(scene.sun))
         size = (width, height)
-        # colour (RGBA, alpha = coverage) and (z_cam, class) in one RG target: two read-backs per view
-        self._targets = [ctx.texture(size, 4, dtype="f4"), ctx.texture(size, 2, dtype="f4")]
+        # colour in RGBA8 (llvmpipe's fast path; the 2×2 average before the final rounding keeps ~1/4-level
+        # precision) and (z_cam, class) in one RG32F target: two read-backs per view. Each target also
+        # gets a framebuffer of its own so it can be cleared to its own value.
+        self._targets = [ctx.texture(size, 4, dtype="f1"), ctx.texture(size, 2, dtype="f4")]
         self._depth_rb = ctx.depth_renderbuffer(size)
         self._fbo = ctx.framebuffer(color_attachments=self._targets, depth_attachment=self._depth_rb)
+        self._fbo_colour = ctx.framebuffer(
+            color_attachments=[self._targets[0]], depth_attachment=self._depth_rb
+        )
+        self._fbo_dc = ctx.framebuffer(color_attachments=[self._targets[1]])
 
     def _upload(self, img: NDArray[np.float32], anisotropy: float) -> Any:
         """float [0, 1] (h, w, 3|4) texture (row 0 = v 0) → mipmapped RGBA8 GL texture."""
@@ -199,11 +205,10 @@ class SceneRenderer:
                 f"camera is {camera.width}×{camera.height}, renderer is {self.width}×{self.height}"
             )
         ctx = self.ctx
-        self._fbo.use()
         ctx.viewport = (0, 0, self.width, self.height)
-        self._fbo.clear(
-            0.0, 0.0, 0.0, 0.0, depth=1.0
-        )  # every target: alpha 0 = nothing drawn, depth 0, class 0
+        self._fbo_colour.clear(*self.background, 1.0, depth=1.0)
+        self._fbo_dc.clear(0.0, 0.0, 0.0, 0.0)  # depth 0, class 0 where nothing is drawn
+        self._fbo.use()
         if self.sky:
             ctx.disable(ctx.DEPTH_TEST)
             self._sky_prog["u_ray"].write(_mat_bytes(camera.R.T @ np.linalg.inv(camera.K)))
@@ -219,14 +224,12 @@ class SceneRenderer:
             self._prog["u_alpha_test"].value = batch.alpha_test
             vao.render()
         h, w = self.height, self.width
-        colour = np.frombuffer(self._fbo.read(components=4, attachment=0, dtype="f4"), np.float32)
+        colour = np.frombuffer(self._fbo.read(components=3, attachment=0, dtype="f1"), np.uint8)
         dc = np.frombuffer(self._fbo.read(components=2, attachment=1, dtype="f4"), np.float32).reshape(
             h, w, 2
         )
-        rgba = colour.reshape(h, w, 4)
-        rgb = rgba[..., :3] + (1.0 - rgba[..., 3:]) * np.asarray(self.background, np.float32)
         return RenderedView(
-            colour=rgb.astype(np.float32),
+            colour=colour.reshape(h, w, 3).astype(np.float32) * np.float32(1.0 / 255.0),
             depth=dc[..., 0].copy(),
             classes=np.rint(dc[..., 1]).astype(np.uint8),
         )
@@ -238,7 +241,8 @@ class SceneRenderer:
         for t in list(self._textures.values()) + self._targets:
             t.release()
         self._depth_rb.release()
-        self._fbo.release()
+        for fbo in (self._fbo, self._fbo_colour, self._fbo_dc):
+            fbo.release()
         self._sky_vao.release()
         self._prog.release()
         self._sky_prog.release()
