@@ -80,7 +80,9 @@ def test_bad_files_are_rejected_by_name_and_the_rest_is_built(tmp_path: Path) ->
         shutil.copy(p, photos / p.name)
     write_bad_files(photos, good[0])
     out = tmp_path / "out"
-    assert main([str(photos), str(out), "--until", "superpixels", "--set", "densify.num_planes=48"]) == 0
+    # sequential matching (the path for large sets) on a small set: 5 photos > exhaustive_max_images
+    assert main([str(photos), str(out), "--until", "superpixels", "--set", "densify.num_planes=48",
+                 "--set", "calibrate.exhaustive_max_images=2"]) == 0
     m = read_manifest(str(out / "manifest.json"))
     assert {r["file"]: r["reason"] for r in m["rejected"]}.keys() == BAD.keys()
     for r in m["rejected"]:

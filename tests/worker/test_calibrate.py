@@ -70,7 +70,7 @@ def test_known_cameras_from_a_colmap_model_folder(tmp_path: Path) -> None:
         (rec.write_text if fmt == "text" else rec.write_binary)(str(folder))
         cams, _ = calibrate.load_known_cameras(folder, fake_ingested(["a.jpg"], 640, 480))
         assert cams[0] is not None
-        assert np.allclose(cams[0].K, [[500, 0, 319.5], [0, 510, 239.5], [0, 0, 1]])
+        assert np.allclose(cams[0].K, np.array([[500, 0, 319.5], [0, 510, 239.5], [0, 0, 1]]))
         assert np.allclose(cams[0].R, pose.rotation.matrix()) and np.allclose(cams[0].t, [1, 0, 0.5])
 
 

@@ -102,8 +102,11 @@ def test_geometric_consistency_removes_unconfirmed_depth() -> None:
     ing, calib, _ = plane_scene(noise_texture(3))
     cfg = densify.Config()
     parts = [densify.sweep_image(cfg, i, ing, calib) for i in range(len(ing.names))]
-    before = (parts[2].depth > 0).sum()
-    parts[2].depth[:, : parts[2].depth.shape[1] // 2] *= 1.1  # left half: 10 % off, no neighbour agrees
+    centre = parts[2]
+    assert centre is not None
+    before = (centre.depth > 0).sum()
+    half = centre.depth.shape[1] // 2
+    centre.depth[:, :half] *= 1.1  # left half: 10 % off, no neighbour agrees
     merged = densify.merge_depths(cfg, parts, ing, calib).depth[2]
     assert merged is not None
     half = merged.shape[1] // 2
@@ -128,8 +131,8 @@ def test_top_k_mean_matches_sorting(n: int) -> None:
 def test_plane_homography_agrees_with_projection() -> None:
     K = np.array([[F, 0, 127.5], [0, F, 95.5], [0, 0, 1]])
     ref = Camera(K=K, R=np.eye(3), t=np.zeros(3), width=W, height=H)
-    src = Camera(K=K, R=cv2.Rodrigues(np.array([0.02, -0.1, 0.03]))[0], t=np.array([-0.5, 0.1, 0.2]),
-                 width=W, height=H)
+    R = np.asarray(cv2.Rodrigues(np.array([0.02, -0.1, 0.03]))[0], np.float64)
+    src = Camera(K=K, R=R, t=np.array([-0.5, 0.1, 0.2]), width=W, height=H)
     uv = np.array([[10.0, 20.0], [200.0, 150.0], [128.0, 96.0]])
     X = ref.backproject(uv, np.full(3, 4.0))
     expected, _ = src.project(X)
