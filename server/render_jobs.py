@@ -1,5 +1,6 @@
 """Camera-path renders for the API: validate a request, render it to MP4 with `ibr render`'s library
-function (server.render.cli), reporting progress. Runs inside a queue task (worker.jobs)."""
+function (`server.render.cli.render_path_video`), reporting progress. Runs inside a queue task
+(worker.jobs); the path format is docs/api.md, "camera path format"."""
 
 from __future__ import annotations
 
@@ -12,6 +13,8 @@ from typing import Any
 log = logging.getLogger(__name__)
 
 MAX_PATH_BYTES = 4 * 1024 * 1024
+MAX_RENDER_FRAMES = 20_000
+_CHECK_DEFAULTS = {"fov_y": 1.0, "size": [64, 64]}
 
 
 class RenderPathError(ValueError):
@@ -19,23 +22,39 @@ class RenderPathError(ValueError):
 
 
 def validate_render_request(body: dict[str, Any]) -> dict[str, Any]:
-    """Check a POST /v1/datasets/{id}/renders body; returns the options stored in the job."""
+    """Check a POST /v1/datasets/{id}/renders body (structure and every pose, without loading the
+    package: missing size/fov get placeholders here, the package's own defaults at render time).
+    Returns the options stored in the job."""
+    from server.render.cli import CameraPathError, camera_path_from_doc
+
     path = body.get("path")
     if not path:
         raise RenderPathError("'path' must be a non-empty camera path document")
     if len(json.dumps(path)) > MAX_PATH_BYTES:
         raise RenderPathError(f"camera path larger than {MAX_PATH_BYTES} bytes")
+    if (body.get("width") is None) != (body.get("height") is None):
+        raise RenderPathError("give both width and height, or neither")
+    probe = {"frames": path} if isinstance(path, list) else path
+    if isinstance(probe, dict) and "frames" in probe:
+        probe = {**_CHECK_DEFAULTS, **probe}
+    elif isinstance(probe, dict):
+        probe = {**_CHECK_DEFAULTS, "frames": [probe]}
+    try:
+        parsed = camera_path_from_doc(probe, None, fps=body.get("fps"))
+    except CameraPathError as e:
+        raise RenderPathError(f"path: {e}") from e
+    if len(parsed.cameras) > MAX_RENDER_FRAMES:
+        raise RenderPathError(f"at most {MAX_RENDER_FRAMES} frames per render")
     return body
 
 
 def render_camera_path(dataset_dir: Path, options: dict[str, Any], out: Path, backend: str = "gl",
                        progress: Callable[[float], None] | None = None) -> dict[str, Any]:
-    """Render the camera path in `options` over the dataset to `out` (MP4); returns {frames, fps, ...}."""
-    from server.render import cli as render_cli
+    """Render the camera path in `options` over the dataset to `out` (MP4); returns {frames, fps, ...}.
+    Raises CameraPathError / PackageError (permanent) with a user-facing message."""
+    from server.render.cli import render_path_video
 
-    fn = getattr(render_cli, "render_path_video", None)
-    if fn is None:
-        raise RuntimeError("server.render.cli has no render_path_video(); cannot render camera paths")
-    result = fn(dataset_dir, options["path"], out, backend=backend, progress=progress,
-                **{k: v for k, v in options.items() if k in ("width", "height", "fps", "mode")})
-    return dict(result) if isinstance(result, dict) else {}
+    extra = {k: options[k] for k in ("width", "height", "fps", "mode") if options.get(k) is not None}
+    out.parent.mkdir(parents=True, exist_ok=True)
+    result = render_path_video(dataset_dir, options["path"], out, backend=backend, progress=progress, **extra)
+    return dict(result)

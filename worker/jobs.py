@@ -198,9 +198,10 @@ class JobRunner:
         return rec["state"] == "queued"
 
     def _on_error(self, jid: str, owner: str, e: Exception) -> None:
+        from proto.package import PackageError
         from worker.build import BuildError
 
-        permanent = isinstance(e, (BuildError, ValueError, FileNotFoundError, NotFoundError))
+        permanent = isinstance(e, (BuildError, PackageError, ValueError, FileNotFoundError, NotFoundError))
         message = f"{type(e).__name__}: {e}" if not isinstance(e, BuildError) else str(e)
         log.error("job %s failed: %s", jid, message)
 

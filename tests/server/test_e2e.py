@@ -246,3 +246,29 @@ def test_wrong_protocol_version_and_missing_token_close_with_codes(
     assert code == 4001 and "token" in reason
     code, _ = asyncio.run(closed_with(server.ws_url("0123456789abcdef"), [SUBPROTOCOL]))
     assert code == 4004
+
+
+def test_camera_path_renders_to_mp4(built: tuple[Server, str, list[dict[str, Any]]]) -> None:
+    server, _, events = built
+    dataset_id = events[-1]["dataset_id"]
+    with server.client() as c:
+        info = c.get(f"/v1/datasets/{dataset_id}").json()
+        assert info["id"] == dataset_id
+        cams = json.loads((server.log.parent / "storage" / "datasets" / dataset_id / "manifest.json")
+                          .read_text())["images"]
+        assert cams
+        from proto.cameras import Camera
+
+        c0 = Camera.from_dict(cams[0])
+        frames = [{"position": (c0.center + [0.1 * i, 0, 0]).tolist(), "quaternion": c0.quat_c2w.tolist()}
+                  for i in range(5)]
+        r = c.post(f"/v1/datasets/{dataset_id}/renders",
+                   json={"path": {"format": "ibr-camera-path", "version": 1, "fps": 10, "frames": frames},
+                         "width": 128, "height": 96})
+        assert r.status_code == 202, r.text
+        final = follow_events(c, r.json()["id"], timeout=300)[-1]
+        assert final["state"] == "succeeded", final
+        assert final["result"]["frames"] == 5 and final["result"]["video"].endswith("/video")
+        video = c.get(final["result"]["video"])
+        assert video.status_code == 200 and video.headers["content-type"] == "video/mp4"
+        assert video.content[4:8] == b"ftyp"

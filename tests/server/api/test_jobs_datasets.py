@@ -75,11 +75,16 @@ def test_datasets_list_get_package_delete(client: TestClient, auth: dict[str, An
 
 def test_render_request_becomes_a_job(client: TestClient, auth: dict[str, Any], settings: Settings) -> None:
     did = publish_synthetic_dataset(Storage(settings.storage))
-    r = client.post(f"/v1/datasets/{did}/renders", json={"path": {}}, headers=auth)
-    assert r.status_code == 422
-    r = client.post(f"/v1/datasets/{did}/renders", json={"path": {"keyframes": [{"t": 0}]}, "fps": 10},
-                    headers=auth)
+    for bad in ({"path": {}}, {"path": {"frames": []}},
+                {"path": [{"position": [0, 0], "quaternion": [1, 0, 0, 0]}]},
+                {"path": [{"position": [0, 0, 0], "quaternion": [0, 0, 0, 0]}]},
+                {"path": [{"position": [0, 0, 0], "quaternion": [1, 0, 0, 0]}], "width": 64}):
+        r = client.post(f"/v1/datasets/{did}/renders", json=bad, headers=auth)
+        assert r.status_code == 422, (bad, r.text)
+    path = {"format": "ibr-camera-path", "version": 1, "fps": 10,
+            "frames": [{"position": [0, 0, 0], "quaternion": [1, 0, 0, 0]}]}
+    r = client.post(f"/v1/datasets/{did}/renders", json={"path": path}, headers=auth)
     assert r.status_code == 202 and r.json()["kind"] == "render" and r.json()["dataset_id"] == did
-    assert client.post("/v1/datasets/" + "0" * 16 + "/renders", json={"path": {"a": 1}},
+    assert client.post("/v1/datasets/" + "0" * 16 + "/renders", json={"path": path},
                        headers=auth).status_code == 404
     assert client.get(f"/v1/jobs/{r.json()['id']}/video", headers=auth).status_code == 409
