@@ -19,7 +19,8 @@ PRESETS: dict[str, SceneSpec] = {
     ),
     # façade + ground only: no occluders, vegetation, sky, noise or exposure change (fast tests).
     "street-plain": SceneSpec(occluders=False, vegetation=False, sky=False),
-    # 6 small photos of façades, ground and one car: fast service/browser tests, still SfM-able.
+    # 6 small photos of façades, ground and one car: fast service/browser tests, still SfM-able
+    # (no blank patches: at 384 px a 4 m blank panel can leave too few features to register).
     "tiny": SceneSpec(
         n_photos=6,
         width=384,
@@ -32,7 +33,8 @@ PRESETS: dict[str, SceneSpec] = {
         sky=False,
         n_novel_on_path=2,
         novel_off_path=((0.0, 2.0, 0.0),),
-        texels_per_metre=48.0,
+        blank_patches=False,
+        texels_per_metre=64.0,
     ),
 }
 

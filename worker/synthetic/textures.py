@@ -162,7 +162,7 @@ def facade(
         img = brick(h, w, rng, rng.choice([[0.55, 0.27, 0.20], [0.62, 0.40, 0.30], [0.45, 0.30, 0.25]]), tpm)
     else:
         tone = rng.choice([[0.85, 0.80, 0.68], [0.78, 0.74, 0.70], [0.86, 0.72, 0.58], [0.70, 0.74, 0.72]])
-        img = plaster(h, w, rng, np.asarray(tone), amplitude=0.12)
+        img = plaster(h, w, rng, np.asarray(tone), amplitude=0.16)
     floor_h = 3.0 * tpm
     n_floors = max(1, int(height_m // 3.0))
     frame = np.asarray(rng.choice([[0.92, 0.92, 0.90], [0.30, 0.22, 0.16], [0.20, 0.28, 0.22]]))
