@@ -142,7 +142,8 @@ export class PathController {
   document() {
     const v = this.viewer;
     const h = v.lastHeader;
-    const size = v.scene ? [v.scene.width, v.scene.height] : h ? [h.width, h.height] : [1280, 720];
+    const [w, hh] = v.scene ? [v.scene.width, v.scene.height] : h ? [h.width, h.height] : [1280, 720];
+    const size = [w - (w % 2), hh - (hh % 2)]; // even: H.264 (yuv420p) needs even dimensions
     return pathDocument(this.frames, {
       fps: PATH_FPS, size, fov_y: v.scene ? v.scene.fov_y : undefined, mode: v.mode, dataset_id: v.datasetId,
     });

@@ -135,6 +135,15 @@ export class UploadPage {
       const st = this.stages.get(name) || { progress: 0 };
       this.stages.set(name, { ...st, seconds: s, progress: 1, state: "done" });
     }
+    if (ev.stage && !this.stages.has(ev.stage)) {
+      // A new stage started: the ones before it are finished (a stage without timings ran nothing).
+      for (const [name, st] of this.stages) {
+        if (st.state !== "done") this.stages.set(name, { ...st, progress: 1, state: "done" });
+      }
+    }
+    if (ev.state === "succeeded") {
+      for (const [name, st] of this.stages) this.stages.set(name, { ...st, progress: 1, state: "done" });
+    }
     if (ev.stage) {
       const st = this.stages.get(ev.stage) || { progress: 0 };
       const running = ev.state === "running" && !(ev.stage in timings);

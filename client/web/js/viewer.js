@@ -75,6 +75,7 @@ export class Viewer {
     this.frameTimes = [];
     this.latencies = [];
     this.lastHeader = null;
+    this.frameLog = [];
     this.lastStats = null;
     this.connState = "connecting";
     this.reconnects = 0;
@@ -272,7 +273,7 @@ export class Viewer {
       sel.replaceChildren(...modes.map((m) => {
         const o = document.createElement("option");
         o.value = m;
-        o.textContent = MODE_LABELS[m] ? `${MODE_LABELS[m]} (${m})` : m;
+        o.textContent = MODE_LABELS[m] && MODE_LABELS[m] !== m ? `${MODE_LABELS[m]} (${m})` : m;
         return o;
       }));
     }
@@ -298,6 +299,9 @@ export class Viewer {
       if (this.latencies.length > 30) this.latencies.shift();
     }
     this.lastHeader = header;
+    // Recent frames (newest last) for diagnostics: [arrival ms, seq, width, adaptive, render ms].
+    this.frameLog.push([Math.round(now), header.seq, header.width, header.adaptive, header.timings.render_ms]);
+    if (this.frameLog.length > 100) this.frameLog.shift();
     this.minimap.setUsed(header.cameras_used);
     this.minimapDirty = true;
     createImageBitmap(new Blob([jpeg], { type: "image/jpeg" })).then((bitmap) => {

@@ -1,0 +1,369 @@
+"""The browser client in a real headless Chromium against a real `ibr serve` (real sockets, real build,
+real renderer): upload the synthetic `tiny` scene through the page, walk in the viewer, restart the
+server underneath it.
+
+Debian's /usr/bin/chromium driven by playwright's Python API (never `playwright install`).
+Screenshots go to a temporary folder; `IBR_SCREENSHOTS=docs/img` writes docs/img/upload.png and
+docs/img/viewer.png instead (how the README's screenshots are made).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import pytest
+
+from tests.server.live import free_port, stop, synth_scene, wait_for_port
+
+pytestmark = [pytest.mark.browser, pytest.mark.slow]
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
+CHROMIUM = Path("/usr/bin/chromium")
+TOKEN = "browser-test-token-0123456789"
+CHROMIUM_ARGS = [
+    "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run", "--disable-background-networking",
+    "--disable-component-update", "--disable-sync", "--enable-unsafe-swiftshader",
+]
+VIEWPORT = {"width": 1000, "height": 760}
+"""Page size for the upload page and the screenshots."""
+WALK_VIEWPORT = {"width": 640, "height": 480}
+"""Page size while walking: a 624×330 canvas, small enough for ≥ 10 frames/s from a CPU renderer on a
+busy 2-core machine (frames while moving are rendered at half that size)."""
+
+sync_api = pytest.importorskip("playwright.sync_api",
+                               reason="playwright is not installed (pip install playwright)")
+if not CHROMIUM.exists():
+    pytest.skip("no /usr/bin/chromium (apt-get install chromium)", allow_module_level=True)
+
+
+def render_backend() -> str:
+    """The GL backend when its modes are importable (EGL present), else the numpy reference."""
+    try:
+        import server.render.gl.resources  # noqa: F401
+
+        return "gl"
+    except ImportError:
+        return "reference"
+
+
+@dataclass
+class LiveServer:
+    """`ibr serve` on a fixed port and storage folder, so that it can be restarted in place."""
+
+    port: int
+    storage: Path
+    log_dir: Path
+    proc: subprocess.Popen[Any] | None = None
+    starts: int = 0
+
+    @property
+    def url(self) -> str:
+        return f"http://127.0.0.1:{self.port}"
+
+    def start(self) -> float:
+        """Start and wait until it listens; returns the monotonic time it began listening."""
+        self.starts += 1
+        env = dict(os.environ, IBR_TOKENS=TOKEN)
+        with open(self.log_dir / f"serve-{self.starts}.log", "wb") as out:
+            self.proc = subprocess.Popen(
+                [sys.executable, "-m", "proto.cli", "serve", "--port", str(self.port),
+                 "--storage", str(self.storage), "--backend", render_backend()],
+                cwd=REPO_ROOT, env=env, stdout=out, stderr=subprocess.STDOUT)
+        wait_for_port(self.port, 60, self.proc)
+        return time.monotonic()
+
+    def stop(self) -> None:
+        if self.proc is not None:
+            stop(self.proc)
+            self.proc = None
+
+    def log_tail(self) -> str:
+        logs = sorted(self.log_dir.glob("serve-*.log"))
+        return logs[-1].read_text(errors="replace")[-3000:] if logs else ""
+
+
+def screenshot_dir(tmp: Path) -> Path:
+    target = os.environ.get("IBR_SCREENSHOTS")
+    out = (REPO_ROOT / target) if target and not Path(target).is_absolute() else Path(target or tmp)
+    out.mkdir(parents=True, exist_ok=True)
+    return out
+
+
+def decode_png(data: bytes) -> np.ndarray:
+    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+    assert img is not None, "screenshot is not a PNG"
+    return img.astype(np.float32)
+
+
+# --------------------------------------------------------------------------------------------- fixtures
+@pytest.fixture(scope="module")
+def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveServer]:
+    root = tmp_path_factory.mktemp("browser")
+    srv = LiveServer(port=free_port(), storage=root / "storage", log_dir=root)
+    srv.start()
+    yield srv
+    srv.stop()
+
+
+@pytest.fixture(scope="module")
+def scene(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return synth_scene(tmp_path_factory.mktemp("scene") / "tiny")
+
+
+@pytest.fixture(scope="module")
+def page(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Any]:
+    profile = tmp_path_factory.mktemp("chromium-profile")
+    with sync_api.sync_playwright() as p:
+        context = p.chromium.launch_persistent_context(
+            str(profile), executable_path=str(CHROMIUM), headless=True, args=CHROMIUM_ARGS,
+            viewport=VIEWPORT, accept_downloads=True)
+        pg = context.new_page()
+        pg.page_errors = []  # type: ignore[attr-defined]
+        pg.on("pageerror", lambda e: pg.page_errors.append(str(e)))  # type: ignore[attr-defined]
+        yield pg
+        context.close()
+
+
+@pytest.fixture(scope="module")
+def uploaded(server: LiveServer, scene: Path, page: Any, tmp_path_factory: pytest.TempPathFactory) -> dict:
+    """Upload the tiny scene through the page and wait for its build; what the page showed."""
+    shots = screenshot_dir(tmp_path_factory.mktemp("shots"))
+    page.goto(f"{server.url}/?token={TOKEN}")
+    page.wait_for_selector("#upload-view:not([hidden])")
+    photos = sorted(str(p) for p in (scene / "images").glob("*.jpg"))
+    page.set_input_files("#photo-input", photos)
+    page.set_input_files("#cameras-input", str(scene / "cameras.json"))
+    page.fill("#name-input", "tiny street")
+    t0 = time.monotonic()
+    page.click("#upload-button")
+    page.wait_for_function("document.getElementById('upload-percent').textContent === '100 %'",
+                           timeout=30_000)
+    try:
+        page.wait_for_function(
+            "document.getElementById('job-percent').textContent === '100 %' || "
+            "!document.getElementById('upload-error').hidden", timeout=600_000, polling=200)
+    except Exception:
+        pytest.fail(f"build did not finish; server log:\n{server.log_tail()}")
+    error = page.inner_text("#upload-error") if page.is_visible("#upload-error") else ""
+    page.wait_for_selector("#dataset-list li img[src^='blob:']", timeout=20_000)
+    build_s = time.monotonic() - t0
+    page.screenshot(path=str(shots / "upload.png"))
+    stages = page.eval_on_selector_all(
+        "#stage-table tbody tr", "rows => rows.map(r => [...r.cells].map(c => c.textContent))")
+    items = page.eval_on_selector_all("#dataset-list li", "lis => lis.map(li => li.dataset.datasetId)")
+    return {"error": error, "stages": stages, "datasets": items, "build_s": build_s, "shots": shots,
+            "summary": page.inner_text("#selection-summary")}
+
+
+# --------------------------------------------------------------------------------------------- helpers
+def viewer_state(page: Any) -> dict:
+    return page.evaluate("""() => {
+        const v = window.ibr.viewer;
+        const p = v.getPose();
+        return {frames: v.framesReceived, drawn: v.framesDrawn, conn: v.connState, reconnects: v.reconnects,
+                pose: p, hud: v.hudNumbers(), header: v.lastHeader, mode: v.mode,
+                modes: v.scene ? v.scene.modes : [],
+                overlayHidden: document.getElementById('disconnected').hidden,
+                hudText: document.getElementById('hud').innerText};
+    }""")
+
+
+def open_viewer(page: Any, dataset_id: str) -> None:
+    """Open the viewer from the dataset list (unless it is already showing that dataset)."""
+    showing = f"Boolean(window.ibr.viewer && window.ibr.viewer.datasetId === {json.dumps(dataset_id)})"
+    if page.evaluate(showing):
+        return
+    if page.is_hidden("#upload-view"):
+        page.click("a[href='#/']")
+    page.click(f"#dataset-list li[data-dataset-id='{dataset_id}'] button.open")
+    page.wait_for_selector("#viewer-view:not([hidden])")
+    page.wait_for_function("window.ibr.viewer && window.ibr.viewer.framesDrawn > 0", timeout=60_000)
+
+
+def canvas_image(page: Any) -> np.ndarray:
+    return decode_png(page.locator("#frame-canvas").screenshot())
+
+
+def wait_idle(page: Any, quiet_ms: int = 400, timeout_s: float = 20.0) -> None:
+    """Until no frame has arrived for `quiet_ms` (the full-quality resting frame has been drawn)."""
+    deadline = time.monotonic() + timeout_s
+    last = -1
+    while time.monotonic() < deadline:
+        n = page.evaluate("window.ibr.viewer.framesDrawn")
+        if n == last:
+            return
+        last = n
+        page.wait_for_timeout(quiet_ms)
+
+
+# --------------------------------------------------------------------------------------------- tests
+def test_upload_shows_progress_stages_and_the_new_dataset(uploaded: dict) -> None:
+    assert uploaded["error"] == "", uploaded["error"]
+    assert uploaded["summary"].startswith("6 photos"), uploaded["summary"]
+    names = [row[0] for row in uploaded["stages"]]
+    assert len(names) >= 3 and "calibrate" in names, uploaded["stages"]
+    assert all(row[1] == "100 %" for row in uploaded["stages"]), uploaded["stages"]
+    timed = [row for row in uploaded["stages"] if row[0] == "calibrate"]
+    assert timed and timed[0][2].endswith(" s"), uploaded["stages"]
+    assert len(uploaded["datasets"]) == 1
+
+
+def test_viewer_streams_frames_and_walks_forward(uploaded: dict, page: Any) -> None:
+    page.set_viewport_size(WALK_VIEWPORT)
+    open_viewer(page, uploaded["datasets"][0])
+    wait_idle(page)
+    start = viewer_state(page)
+    assert start["conn"] == "open" and start["overlayHidden"]
+    before = canvas_image(page)
+    assert before.std() > 5.0, "the first frame is blank"
+
+    page.locator("#frame-canvas").focus()
+    page.keyboard.down("w")
+    page.wait_for_timeout(1000)
+    page.keyboard.up("w")
+    moving = viewer_state(page)
+    wait_idle(page)
+    end = viewer_state(page)
+    after = canvas_image(page)
+
+    frames = moving["frames"] - start["frames"]
+    log = page.evaluate("[window.ibr.viewer.frameLog, window.ibr.viewer.lastSentSeq]")
+    assert frames >= 10, f"only {frames} frames while W was held for 1 s; recent frames, last seq: {log}"
+    step = np.subtract(end["pose"]["position"], start["pose"]["position"])
+    forward = np.asarray(start["pose"]["forward"])
+    assert float(step @ forward) > 0.5 * float(np.linalg.norm(step)) > 0, (step, forward)
+    assert after.std() > 5.0, "the last frame is blank"
+    diff = float(np.abs(after - before).mean())
+    assert diff > 2.0, f"the view did not change while walking (mean |Δ| {diff:.2f})"
+    hud = end["hud"]
+    for key in ("latencyMs", "renderMs", "encodeMs", "width", "height"):
+        assert hud[key] is not None and math.isfinite(hud[key]) and hud[key] >= 0, (key, hud)
+    assert moving["hud"]["fps"] > 0
+    assert "–" not in end["hudText"].split("latency")[1].split("ms")[0], end["hudText"]
+    assert page.page_errors == []
+
+    # The README's screenshot, at the larger page size (the client sends set_viewport).
+    page.set_viewport_size(VIEWPORT)
+    page.wait_for_function(f"window.ibr.viewer.lastHeader.width > {end['header']['width']}", timeout=30_000)
+    wait_idle(page)
+    page.screenshot(path=str(uploaded["shots"] / "viewer.png"))
+
+
+def test_mode_selector_and_nearest_photo(uploaded: dict, page: Any) -> None:
+    open_viewer(page, uploaded["datasets"][0])
+    state = viewer_state(page)
+    modes = state["modes"]
+    assert len(modes) >= 2, modes
+    other = next(m for m in modes if m != state["mode"])
+    page.select_option("#mode-select", other)
+    page.wait_for_function(f"window.ibr.viewer.lastHeader.mode === {json.dumps(other)}", timeout=20_000)
+    used = page.evaluate("window.ibr.viewer.lastHeader.cameras_used")
+    assert isinstance(used, list)
+    page.click("#nearest-button")
+    page.wait_for_timeout(300)
+    pose = viewer_state(page)["pose"]
+    cams = page.evaluate("window.ibr.viewer.scene.cameras.map(c => c.position)")
+    assert min(float(np.linalg.norm(np.subtract(pose["position"], c))) for c in cams) < 1e-9
+    page.select_option("#mode-select", state["mode"])
+
+
+def test_camera_path_records_and_downloads_in_the_render_format(uploaded: dict, page: Any,
+                                                                 tmp_path: Path) -> None:
+    open_viewer(page, uploaded["datasets"][0])
+    page.click("#record-button")
+    page.locator("#frame-canvas").focus()
+    page.keyboard.down("d")
+    page.wait_for_timeout(600)
+    page.keyboard.up("d")
+    page.click("#record-button")
+    with page.expect_download() as info:
+        page.click("#download-path-button")
+    path = tmp_path / "path.json"
+    info.value.save_as(str(path))
+    doc = json.loads(path.read_text())
+    assert doc["fps"] == 30 and len(doc["frames"]) >= 10
+    assert len(doc["size"]) == 2 and 0 < doc["fov_y"] < math.pi
+    for f in doc["frames"]:
+        assert len(f["position"]) == 3 and abs(np.linalg.norm(f["quaternion"]) - 1) < 1e-6
+    xs = np.array([f["position"] for f in doc["frames"]])
+    assert np.linalg.norm(xs[-1] - xs[0]) > 0, "the recorded path does not move"
+    # The document `ibr render --path` reads, parsed by its own parser.
+    from server.render.cli import camera_path_from_doc
+
+    parsed = camera_path_from_doc(doc)
+    assert len(parsed.cameras) == len(doc["frames"]) and parsed.fps == 30
+    assert (parsed.cameras[0].width, parsed.cameras[0].height) == tuple(doc["size"])
+    np.testing.assert_allclose(parsed.cameras[-1].center, doc["frames"][-1]["position"], atol=1e-9)
+
+
+def test_camera_path_renders_to_an_mp4_on_the_server(uploaded: dict, page: Any, tmp_path: Path) -> None:
+    av = pytest.importorskip("av", reason="PyAV reads the MP4 back")
+    page.set_viewport_size(WALK_VIEWPORT)
+    open_viewer(page, uploaded["datasets"][0])
+    page.click("#record-button")
+    page.locator("#frame-canvas").focus()
+    page.keyboard.down("a")
+    page.wait_for_timeout(350)
+    page.keyboard.up("a")
+    page.click("#record-button")
+    n_frames = page.evaluate("window.ibr.paths.frames.length")
+    with page.expect_download(timeout=180_000) as info:
+        page.click("#render-mp4-button")
+    video = tmp_path / "walk.mp4"
+    info.value.save_as(str(video))
+    assert "MP4 ready" in page.inner_text("#path-status")
+    with av.open(str(video)) as container:
+        decoded = [f.to_ndarray(format="rgb24") for f in container.decode(video=0)]
+    assert len(decoded) == n_frames
+    assert decoded[0].shape[:2] == (page.evaluate("window.ibr.viewer.scene.height") // 2 * 2,
+                                    page.evaluate("window.ibr.viewer.scene.width") // 2 * 2)
+    assert float(np.std(decoded[len(decoded) // 2])) > 5.0, "the rendered video is blank"
+
+
+def test_reconnects_after_a_server_restart_and_resumes_the_pose(uploaded: dict, page: Any,
+                                                                 server: LiveServer) -> None:
+    page.set_viewport_size(WALK_VIEWPORT)
+    open_viewer(page, uploaded["datasets"][0])
+    wait_idle(page)
+    before = viewer_state(page)
+    server.stop()
+    page.wait_for_function("!document.getElementById('disconnected').hidden", timeout=10_000)
+    overlay = page.inner_text("#disconnected")
+    assert "Disconnected" in overlay, overlay
+    listening = server.start()
+    page.wait_for_function("window.ibr.viewer.connState === 'open'", timeout=15_000, polling=20)
+    reconnected_s = time.monotonic() - listening
+    page.wait_for_function("window.ibr.viewer.connState === 'open' && !window.ibr.viewer.awaitingScene",
+                           timeout=30_000, polling=20)
+    scene_s = time.monotonic() - listening
+    page.wait_for_function(f"window.ibr.viewer.framesReceived > {before['frames']}",
+                           timeout=15_000, polling=20)
+    resumed_s = time.monotonic() - listening
+    after = viewer_state(page)
+    timings = (f"after the server listened again: reconnected {reconnected_s:.2f} s, "
+               f"scene_info {scene_s:.2f} s "
+               f"(the server loads the package), first frame {resumed_s:.2f} s "
+               f"(render {after['header']['timings']['render_ms']:.0f} ms)")
+    print(timings)
+    # The client's part (backoff capped at 1 s) is the reconnect; loading the dataset is the server's.
+    assert reconnected_s < 5.0, timings
+    assert resumed_s - scene_s < 5.0, timings
+    assert after["reconnects"] >= 1 and after["overlayHidden"]
+    np.testing.assert_allclose(after["pose"]["position"], before["pose"]["position"], atol=1e-9)
+    page.locator("#frame-canvas").focus()
+    page.keyboard.down("s")
+    page.wait_for_timeout(400)
+    page.keyboard.up("s")
+    page.wait_for_timeout(300)
+    assert viewer_state(page)["frames"] > after["frames"], "no frames after the reconnect when moving"
