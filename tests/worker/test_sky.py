@@ -86,3 +86,33 @@ def test_synthesis_puts_sky_behind_the_scene():
     assert sky_sp.size == 27  # 3 rows × 9 columns of blocks
     d = syn.samples.depth[syn.samples.source == SOURCE_SKY]
     assert d.size == 12 * 27 and np.all(d == np.float32(res.sky_depth))
+
+
+def _camera(x: float):
+    from proto.cameras import Camera
+
+    K = np.array([[100.0, 0, 59.5], [0, 100.0, 44.5], [0, 0, 1]])
+    return Camera(K=K, R=np.eye(3), t=np.array([-x, 0.0, 0.0]), width=120, height=90)
+
+
+def test_sky_at_infinity_is_kept_across_an_exposure_change():
+    """A neighbour translated sideways sees the sky unmoved (a little brighter); the check keeps it."""
+    img, sp, samples, truth = street(with_sky=True)
+    other = np.clip(img.astype(np.float32) * 1.1, 0, 255).astype(np.uint8)
+    other[30:] = np.roll(img[30:], 12, axis=1)  # the near scene moves with parallax
+    res = detect_sky(img, sp, samples, Config(), camera=_camera(0.0), neighbours=[(other, _camera(1.0))])
+    assert res.ran and "at infinity" in res.reason
+    assert res.mask[truth].mean() >= 0.9
+
+
+def test_a_blank_wall_that_moves_with_parallax_is_not_sky():
+    """Same layout, but the depthless region at the top is a textured wall that shifts 12 px in the
+    neighbour: it is not at infinity, so the stage does not run and says why."""
+    img, sp, samples, truth = street(with_sky=True)
+    rng = np.random.default_rng(5)
+    wall = rng.integers(150, 230, size=(30, 120, 1)).astype(np.uint8).repeat(3, axis=2)
+    img[:30] = np.where(truth[:30, :, None], wall, img[:30])
+    other = np.roll(img, 12, axis=1)
+    res = detect_sky(img, sp, samples, Config(), camera=_camera(0.0), neighbours=[(other, _camera(1.0))])
+    assert not res.ran and res.mask is None
+    assert "not at infinity" in res.reason

@@ -65,8 +65,9 @@ class Config:
     target_fraction: float = 0.005
     """A superpixel is a target when its reconstructed samples cover fewer than this fraction of its
     pixels (distinct pixels holding a sample / area)."""
-    histogram_bins: int = 16
-    """Bins per Lab channel of the colour descriptor (3× this many values per superpixel)."""
+    histogram_bins: int = 12
+    """Bins per Lab channel of the colour descriptor (3× this many values per superpixel); 12 measured
+    best of 4/8/12/16/32 on the synthetic street (docs/method.md)."""
     candidates: int = 40
     """How many most-similar (χ²) superpixels with depth a target considers."""
     sources: int = 3
@@ -79,8 +80,9 @@ class Config:
     """A depth-histogram bin is significant when it holds at least this fraction of the highest bin."""
     max_iterations: int = 50
     """Upper bound on fill iterations (it stops earlier as soon as an iteration fills nothing)."""
-    path_limit: float = 0.0
-    """Dijkstra stops at this path cost (χ² units); 0 = no limit."""
+    path_limit: float = 1.0
+    """Dijkstra stops at this path cost (χ² units; χ² of a descriptor pair is in [0, 1], 1 = no colour
+    in common): candidates farther than one complete colour change are not sources. 0 = no limit."""
     min_pixel_distance: float = 0.5
     """‖x−y‖ is clamped below at this many pixels in the interpolation weights (a sample on the pixel)."""
     seed: int = 0

@@ -15,7 +15,8 @@ pixels (PyMaxflow: the maintained Boykov–Kolmogorov max-flow, with a grid API)
 Sky components not connected to the top border are dropped (sky is above, images are upright).
 Then every remaining component must be *at infinity*: warped by the rotation-only homography
 H∞ = K_j R_j R_iᵀ K_i⁻¹ into the `consistency_views` registered views nearest to this one, its pixels
-must keep their colour (Lab ΔE ≤ `consistency_delta_e` in at least one view) — at most
+must keep their colour (RGB distance ≤ `consistency_rgb` in at least one view, after matching the
+neighbour's exposure by a per-channel gain) — at most
 `max_inconsistent` of the pixels seen by a neighbour may change. Blank walls and depthless textures
 touching the top border (which the cut alone would call sky) move with parallax and fail; sky does
 not move. Without registered neighbours this check is skipped (and the reason says so).
@@ -78,10 +79,15 @@ class Config:
     """…times this factor."""
     consistency_views: int = 2
     """Neighbouring views (nearest camera centres) in which sky must stay put (0 = no check)."""
-    consistency_delta_e: float = 12.0
-    """Colour change (Lab ΔE, OpenCV 8-bit Lab units) up to which a pixel counts as unmoved."""
-    max_inconsistent: float = 0.15
-    """A sky component is kept when at most this fraction of its checkable pixels moved."""
+    consistency_rgb: float = 20.0
+    """Colour change (RGB distance, 8-bit units, after matching exposure) up to which a pixel counts
+    as unmoved."""
+    max_inconsistent: float = 0.35
+    """A sky component is kept when at most this fraction of its checkable pixels moved…"""
+    min_seen: float = 0.2
+    """…and the neighbours see at least this fraction of it (else it cannot be shown to be sky)."""
+    min_component: float = 0.001
+    """Sky components smaller than this fraction of the image are dropped."""
 
 
 @dataclass
@@ -163,27 +169,59 @@ def sky_cut(image: NDArray[np.uint8], labels: NDArray[np.int32], depthless: NDAr
     return out
 
 
-def infinity_moved(image: NDArray[np.uint8], camera: Camera,
+def infinity_warps(image: NDArray[np.uint8], camera: Camera,
                    neighbours: list[tuple[NDArray[np.uint8], Camera]],
-                   delta_e: float) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
-    """Per pixel: (moved, seen). A pixel is *seen* when its ray lands inside at least one neighbour
-    view, and *moved* when in every such view the colour there (warped as if at infinity) differs by
-    more than `delta_e` (Lab ΔE)."""
+                   ) -> list[tuple[NDArray[np.float32], NDArray[np.bool_]]]:
+    """Each neighbour image warped into this view as if everything were at infinity (H∞ = K_j R_j R_iᵀ
+    K_i⁻¹), as float RGB, with the mask of pixels whose ray lands inside it."""
     h, w = image.shape[:2]
-    lab = cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2LAB).astype(np.float32)
-    best = np.full((h, w), np.inf, dtype=np.float32)
-    seen = np.zeros((h, w), dtype=bool)
+    out = []
     for img_j, cam_j in neighbours:
-        # pixel of view i → pixel of view j for a point at infinity along its ray
         H = cam_j.K @ cam_j.R @ camera.R.T @ np.linalg.inv(camera.K)
         warped = cv2.warpPerspective(img_j, H, (w, h), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP)
         inside = cv2.warpPerspective(np.full(img_j.shape[:2], 255, np.uint8), H, (w, h),
-                                     flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP) > 0
-        lab_j = cv2.cvtColor(warped, cv2.COLOR_RGB2LAB).astype(np.float32)
-        de = np.sqrt(((lab - lab_j) ** 2).sum(axis=-1))
-        best = np.where(inside, np.minimum(best, de), best)
-        seen |= inside
-    return seen & (best > delta_e), seen
+                                     flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP) == 255
+        out.append((warped.astype(np.float32), inside))
+    return out
+
+
+def reject_moving_components(image: NDArray[np.uint8], mask: NDArray[np.bool_],
+                             warps: list[tuple[NDArray[np.float32], NDArray[np.bool_]]], config: Config,
+                             ) -> tuple[NDArray[np.bool_], float]:
+    """Keep the connected components of `mask` that stay put under the infinite homography.
+
+    Per component and neighbour, the neighbour's exposure is matched by a per-channel gain (ratio of
+    medians over the component); a pixel *moved* when in every neighbour that sees it the RGB distance
+    exceeds `consistency_rgb`. A component is kept when neighbours see at least `min_seen` of it and at
+    most `max_inconsistent` of what they see moved; components under `min_component` of the image are
+    dropped. → (kept mask, the moved fraction over all candidate pixels seen).
+    """
+    n, comp = cv2.connectedComponents(mask.astype(np.uint8), connectivity=8)
+    keep = np.zeros(n, dtype=bool)
+    img = image.astype(np.float32)
+    total_seen = total_moved = 0
+    for c in range(1, n):
+        ys, xs = np.nonzero(comp == c)
+        if ys.size < config.min_component * mask.size:
+            continue
+        best = np.full(ys.size, np.inf, dtype=np.float32)
+        seen = np.zeros(ys.size, dtype=bool)
+        mine = img[ys, xs]
+        for warped, inside in warps:
+            ins = inside[ys, xs]
+            if ins.sum() < 16:
+                continue
+            theirs = warped[ys, xs]
+            gain = np.median(mine[ins], axis=0) / np.maximum(np.median(theirs[ins], axis=0), 1.0)
+            dist = np.sqrt(((mine - theirs * np.clip(gain, 0.5, 2.0)) ** 2).sum(axis=1))
+            best = np.where(ins, np.minimum(best, dist), best)
+            seen |= ins
+        moved = int((seen & (best > config.consistency_rgb)).sum())
+        total_seen += int(seen.sum())
+        total_moved += moved
+        keep[c] = seen.mean() >= config.min_seen and moved <= config.max_inconsistent * seen.sum()
+    out: NDArray[np.bool_] = keep[comp] & mask
+    return out, total_moved / max(total_seen, 1)
 
 
 def nearest_views(i: int, cameras: list[Camera | None], count: int) -> list[int]:
@@ -194,28 +232,6 @@ def nearest_views(i: int, cameras: list[Camera | None], count: int) -> list[int]
     others = [(float(np.linalg.norm(c.center - cam.center)), j) for j, c in enumerate(cameras)
               if c is not None and j != i]
     return [j for _, j in sorted(others)[:count]]
-
-
-def reject_moving_components(mask: NDArray[np.bool_], moved: NDArray[np.bool_], seen: NDArray[np.bool_],
-                             max_inconsistent: float, min_seen: float = 0.2,
-                             ) -> tuple[NDArray[np.bool_], float]:
-    """Drop the connected components of `mask` in which more than `max_inconsistent` of the seen
-    pixels moved, or of which neighbours see less than `min_seen` → (kept mask, the moved fraction
-    over all candidate pixels seen)."""
-    n, comp = cv2.connectedComponents(mask.astype(np.uint8), connectivity=8)
-    if n <= 1:
-        return mask, 0.0
-    flat = comp.reshape(-1)
-    n_seen = np.bincount(flat, weights=seen.reshape(-1), minlength=n)
-    n_moved = np.bincount(flat, weights=(moved & seen).reshape(-1), minlength=n)
-    frac = n_moved / np.maximum(n_seen, 1.0)
-    area = np.bincount(flat, minlength=n)
-    # A component no neighbour sees enough of cannot be shown to be at infinity: not sky.
-    keep = (frac <= max_inconsistent) & (n_seen >= min_seen * area)
-    keep[0] = False
-    total = float(n_moved[1:].sum() / max(n_seen[1:].sum(), 1.0))
-    out: NDArray[np.bool_] = keep[comp] & mask
-    return out, total
 
 
 def detect_sky(image: NDArray[np.uint8], sp: ImageSuperpixels, samples: ImageSamples,
@@ -246,9 +262,9 @@ def detect_sky(image: NDArray[np.uint8], sp: ImageSuperpixels, samples: ImageSam
     sky_depth = float(np.percentile(depths, config.depth_percentile)) * config.depth_factor
     reason = f"depthless superpixels cover {100 * top_cover:.1f} % of the top border"
     if camera is not None and neighbours:
-        moved, seen = infinity_moved(image, camera, neighbours, config.consistency_delta_e)
         candidates = float(mask.mean())
-        mask, moved_frac = reject_moving_components(mask, moved, seen, config.max_inconsistent)
+        mask, moved_frac = reject_moving_components(image, mask, infinity_warps(image, camera, neighbours),
+                                                    config)
         if not mask.any():
             return ImageSky(False, f"{reason}, but the sky candidate ({100 * candidates:.1f} % of the image) "
                                    f"is not at infinity: {100 * moved_frac:.0f} % of it moves in "
