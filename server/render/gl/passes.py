@@ -98,43 +98,45 @@ class FrameTargets:
             for t in (color, depth):
                 t.filter = (moderngl.NEAREST, moderngl.NEAREST)
             self.layers.append(Layer(color, depth, zb, ctx.framebuffer([color, depth], zb)))
-        self.lin = ctx.texture((width, height), 4, dtype="f4")
         self.final = ctx.texture((width, height), 4)
-        self.lin.filter = self.final.filter = (moderngl.NEAREST, moderngl.NEAREST)
-        self.blend_fbo = ctx.framebuffer([self.lin, self.final])
+        self.final.filter = (moderngl.NEAREST, moderngl.NEAREST)
         self.final_fbo = ctx.framebuffer([self.final])
+        # covered pixels get depth 0.5 from the blend pass, holes keep 1.0: the finest-level hole-filling
+        # passes are depth-tested against it, so only hole pixels run them
+        self.hole_depth = ctx.depth_renderbuffer((width, height))
         self.levels = pyramid_sizes(width, height, levels)
-        # per level: values (restricted), two work textures for ping-pong; level 0 values = lin
-        self.values: list[moderngl.Texture] = [self.lin]
+        # per level: values (restricted), two work textures for ping-pong. Level 0: the blend pass writes
+        # its result into both work textures (values = the first)
+        self.values: list[moderngl.Texture] = []
         self.work: list[tuple[moderngl.Texture, moderngl.Texture]] = []
         self.values_fbo: list[moderngl.Framebuffer | None] = [None]
         self.work_fbo: list[tuple[moderngl.Framebuffer, moderngl.Framebuffer]] = []
         for i, (w, h) in enumerate(self.levels):
-            if i > 0:
-                v = ctx.texture((w, h), 4, dtype="f4")
-                v.filter = (moderngl.NEAREST, moderngl.NEAREST)
-                self.values.append(v)
-                self.values_fbo.append(ctx.framebuffer([v]))
             a = ctx.texture((w, h), 4, dtype="f4")
             b = ctx.texture((w, h), 4, dtype="f4")
             a.filter = b.filter = (moderngl.NEAREST, moderngl.NEAREST)
             self.work.append((a, b))
-            if i == 0:  # the finest level also writes the RGBA8 output
-                self.work_fbo.append((ctx.framebuffer([a, self.final]), ctx.framebuffer([b, self.final])))
+            if i == 0:
+                self.values.append(a)
+                fa = ctx.framebuffer([a, self.final], self.hole_depth)
+                fb = ctx.framebuffer([b, self.final], self.hole_depth)
+                fa.depth_mask = fb.depth_mask = False
+                self.work_fbo.append((fa, fb))
             else:
+                v = ctx.texture((w, h), 4, dtype="f4")
+                v.filter = (moderngl.NEAREST, moderngl.NEAREST)
+                self.values.append(v)
+                self.values_fbo.append(ctx.framebuffer([v]))
                 self.work_fbo.append((ctx.framebuffer([a]), ctx.framebuffer([b])))
+        self.lin = self.work[0][0]
+        self.blend_fbo = ctx.framebuffer([self.work[0][0], self.final, self.work[0][1]], self.hole_depth)
         self.samples = ctx.query(samples=True)
 
     def release(self) -> None:
         for layer in self.layers:
             layer.release()
-        objs: list[object] = [
-            self.blend_fbo,
-            self.final_fbo,
-            self.lin,
-            self.final,
-        ]  # (queries have no release)
-        objs += [f for f in self.values_fbo if f is not None]
+        objs: list[object] = [self.blend_fbo, self.final_fbo, self.final, self.hole_depth]
+        objs += [f for f in self.values_fbo if f is not None]  # (queries have no release)
         objs += self.values[1:]
         for pair in self.work + self.work_fbo:
             objs += list(pair)
@@ -179,8 +181,10 @@ class BlendPass:
         set_uniform(prog, "unreliable", unreliable)
         set_uniform(prog, "farther", farther)
         targets.blend_fbo.use()
-        targets.blend_fbo.clear(0.0, 0.0, 0.0, 0.0)
-        self.ctx.disable(moderngl.DEPTH_TEST | moderngl.BLEND)
+        targets.blend_fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
+        self.ctx.disable(moderngl.BLEND)
+        self.ctx.enable(moderngl.DEPTH_TEST)
+        self.ctx.depth_func = "1"  # always: covered pixels write depth 0.5, holes keep 1.0
         with targets.samples:
             self.programs.fullscreen["blend"].render(moderngl.TRIANGLES, vertices=3)
         return int(targets.samples.samples)
@@ -197,6 +201,13 @@ class PoissonPass:
         set_uniform(self.programs.restrict, "fine", 0)
         set_uniform(self.programs.jacobi, "u", 0)
 
+    def _level_depth(self, level: int) -> None:
+        """Depth-test the finest level's passes against the hole mask; coarser levels run everywhere."""
+        if level == 0:
+            self.ctx.enable(moderngl.DEPTH_TEST)
+        else:
+            self.ctx.disable(moderngl.DEPTH_TEST)
+
     def _draw(self, name: str, fbo: moderngl.Framebuffer) -> None:
         fbo.use()
         self.programs.fullscreen[name].render(moderngl.TRIANGLES, vertices=3)
@@ -207,6 +218,7 @@ class PoissonPass:
         """Ping-pong `iterations` sweeps starting from `src`; returns the texture holding the result."""
         a, b = targets.work[level]
         fa, fb = targets.work_fbo[level]
+        self._level_depth(level)
         cur = src
         for _ in range(iterations):
             dst, dfbo = (b, fb) if cur is a else (a, fa)
@@ -219,21 +231,27 @@ class PoissonPass:
         """Fill the holes of `targets.lin` (a = 0) and write the RGBA8 output `targets.final`."""
         self.ctx.disable(moderngl.DEPTH_TEST | moderngl.BLEND)
         n = len(targets.levels)
+        # finest level: hole pixels only (depth 1.0 from the blend pass; 0.5 < 1.0), no depth writes
+        self.ctx.depth_func = "<"
         for lvl in range(1, n):
+            self._level_depth(lvl)
             targets.values[lvl - 1].use(0)
             fbo = targets.values_fbo[lvl]
             assert fbo is not None
             self._draw("restrict", fbo)
         if n == 1:
-            u = self._jacobi(targets, 0, targets.values[0], max(coarse_iterations, 1))
+            self._jacobi(targets, 0, targets.values[0], max(coarse_iterations, 1))
+            self.ctx.disable(moderngl.DEPTH_TEST)
             return
         u = self._jacobi(targets, n - 1, targets.values[n - 1], coarse_iterations)
         for lvl in range(n - 2, -1, -1):
-            a, _ = targets.work[lvl]
-            fa, fb = targets.work_fbo[lvl]
-            # prolong into the work texture that the source of the next read is not
+            a, b = targets.work[lvl]
+            fa, _ = targets.work_fbo[lvl]
             u.use(0)
-            targets.values[lvl].use(1)
+            # level 0: `a` is being written, so read the known flags from its copy `b`
+            (b if lvl == 0 else targets.values[lvl]).use(1)
+            self._level_depth(lvl)
             self._draw("prolong", fa)
             u = self._jacobi(targets, lvl, a, iterations)
+        self.ctx.disable(moderngl.DEPTH_TEST)
         del u

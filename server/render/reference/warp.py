@@ -144,6 +144,11 @@ def build_geometry(
     a = v_off[:-1][cell_sp] + cy * nx[cell_sp] + cx
     b, cc = a + 1, a + nx[cell_sp]
     d = cc + 1
+    labels = np.asarray(image.labels, np.int32)
+    ext = matte_extension(labels, np.where(usable, depth, 0.0), matte_radius, matte_tolerance)
+    # cells whose source pixels all belong to other superpixels (outside the matte) draw nothing: cull
+    live = cell_covers_matte(labels, ext, rest[a], float(image.cell_size), cell_sp)
+    a, b, cc, d, cell_sp = a[live], b[live], cc[live], d[live], cell_sp[live]
     triangles = np.stack([np.column_stack([a, b, d]), np.column_stack([a, d, cc])], axis=1).reshape(-1, 3)
     triangle_sp = np.repeat(cell_sp, 2).astype(np.int32)
 
@@ -162,10 +167,34 @@ def build_geometry(
         synthesized=(flags & SP_FILLED) != 0,
         correspondence=np.asarray(image.sp_has_correspondence, bool).reshape(S),
         center_world=center_world,
-        ext=matte_extension(
-            np.asarray(image.labels, np.int32), np.where(usable, depth, 0.0), matte_radius, matte_tolerance
-        ),
+        ext=ext,
     )
+
+
+def cell_covers_matte(
+    labels: NDArray[np.int32],
+    ext: NDArray[np.int32],
+    corner: NDArray[np.float32],
+    cell: float,
+    cell_sp: NDArray[np.int64],
+) -> NDArray[np.bool_]:
+    """(C,) whether a grid cell (rest top-left corner (C, 2), side `cell` px) samples at least one source
+    pixel of its superpixel's matte (label or extension). Conservative: the pixels tested are all those
+    with floor(x0) ≤ x ≤ ceil(x0 + cell) (the texel rounding of any point of the cell lands there)."""
+    H, W = labels.shape
+    live = np.zeros(len(cell_sp), bool)
+    if len(cell_sp) == 0:
+        return live
+    x0 = np.floor(corner[:, 0].astype(np.float64)).astype(np.int64)
+    y0 = np.floor(corner[:, 1].astype(np.float64)).astype(np.int64)
+    n = int(np.ceil(cell)) + 2
+    s = cell_sp.astype(np.int32)
+    for dy in range(n):
+        py = np.clip(y0 + dy, 0, H - 1)
+        for dx in range(n):
+            px = np.clip(x0 + dx, 0, W - 1)
+            live |= (labels[py, px] == s) | np.any(ext[py, px] == s[:, None], axis=1)
+    return live
 
 
 def matte_extension(

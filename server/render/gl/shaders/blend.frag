@@ -11,6 +11,7 @@ uniform float unreliable;    // factor for the other when one is synthesized wit
 uniform float farther;       // factor for the farther when both are synthesized
 layout(location = 0) out vec4 out_lin;    // RGBA32F: blended rgb, a = 1 (holes are discarded)
 layout(location = 1) out vec4 out_final;  // RGBA8 output
+layout(location = 2) out vec4 out_copy;   // RGBA32F copy of out_lin (the hole filling's ping-pong twin)
 const float INF = 1e30;
 
 void candidate(int k, vec4 c, float z, vec3 d, inout float pen[4], inout int code[4],
@@ -72,4 +73,5 @@ void main() {
     vec3 c = (w1 / total) * c1 + (w2 / total) * c2;
     out_lin = vec4(c, 1.0);
     out_final = vec4(c, 1.0);
+    out_copy = vec4(c, 1.0);
 }
