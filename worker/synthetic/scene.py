@@ -250,10 +250,15 @@ def _spread(rng: np.random.Generator, n: int, lo: float, hi: float, min_gap: flo
 def build_scene(spec: SceneSpec, rng: np.random.Generator, x_range: tuple[float, float]) -> Scene:
     """The street for `spec`: buildings and ground always; cars, poles, trees only when switched on.
 
-    `x_range` is the span of camera positions along the street; geometry extends 15 m beyond it.
+    `x_range` is the span of camera positions along the street; geometry extends beyond it by what the
+    widest view (half field of view + jitter) sees at the back of the deepest setback, plus 3 m.
     """
     D = spec.facade_distance
-    x_lo, x_hi = x_range[0] - 15.0, x_range[1] + 15.0
+    half_fov = math.atan(0.5 * spec.width / (spec.focal_factor * spec.width))
+    back = max([0.0] + [-o[1] for o in spec.novel_off_path])  # novel views behind the path see wider
+    reach = spec.facade_distance + spec.max_setback + back + 1.0
+    margin = reach * math.tan(min(half_fov + math.radians(spec.rotation_jitter_deg), 1.4)) + 3.0
+    x_lo, x_hi = x_range[0] - margin, x_range[1] + margin
     tpm = spec.texels_per_metre
     batches: list[Batch] = []
     tex: dict[str, F32] = {}

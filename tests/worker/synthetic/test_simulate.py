@@ -137,7 +137,39 @@ def test_plain_scene_draws_only_facade_and_ground(synthetic_plain: SceneOutput) 
 def test_street_has_occluders_and_vegetation_but_no_sky(synthetic_street: SceneOutput) -> None:
     classes = _classes(synthetic_street.capture)
     assert {CLASS_FACADE, CLASS_GROUND, CLASS_TREE, CLASS_CAR, CLASS_POLE} <= classes
-    assert CLASS_NONE not in classes
+    assert CLASS_NONE not in classes | _classes(synthetic_street.novel)  # nothing undrawn, even off-path
+
+
+@pytest.mark.slow
+def test_street_ground_truth_is_consistent_through_occluders(synthetic_street: SceneOutput) -> None:
+    """With cars, poles and trees: façade points hidden in the other view are exactly those whose GT depth
+    there is nearer than the point; the visible ones keep their colour up to noise and exposure gain."""
+    vs = synthetic_street.capture
+    occluded_fractions, diffs = [], []
+    for i in (2, 6):
+        ci, cj = vs.cameras[i], vs.cameras[i + 1]
+        img_i, img_j = (cv2.imread(str(vs.images[k])).astype(np.float32) for k in (i, i + 1))
+        di, dj = np.load(vs.depth[i]), np.load(vs.depth[i + 1])
+        si = cv2.imread(str(vs.semantics[i]), cv2.IMREAD_UNCHANGED)
+        vv, uu = np.mgrid[4 : ci.height - 4 : 3, 4 : ci.width - 4 : 3]
+        keep = si[vv, uu] == CLASS_FACADE
+        uv = np.column_stack([uu[keep], vv[keep]]).astype(np.float64)
+        uv_j, z_j = cj.project(ci.backproject(uv, di[vv[keep], uu[keep]]))
+        w, h = cj.width, cj.height
+        inside = (uv_j[:, 0] > 1) & (uv_j[:, 0] < w - 2) & (uv_j[:, 1] > 1) & (uv_j[:, 1] < h - 2)
+        uv, uv_j, z_j = uv[inside], uv_j[inside], z_j[inside]
+        near = np.rint(uv_j).astype(int)
+        d_there = dj[near[:, 1], near[:, 0]]
+        occluded = d_there < 0.9 * z_j
+        occluded_fractions.append(occluded.mean())
+        seen = np.abs(_bilinear(dj, uv_j)[:, 0] - z_j) < 0.01 * z_j
+        a = _bilinear(img_j, uv_j[seen])
+        b = img_i[uv[seen, 1].astype(int), uv[seen, 0].astype(int)]
+        gain = np.median(a.sum(1)) / max(np.median(b.sum(1)), 1e-6)
+        diffs.append(np.abs(a - gain * b))
+    assert min(occluded_fractions) > 0.05  # the occluders really hide façade parts between views
+    d = np.concatenate(diffs)
+    assert np.median(d) < 6.0, f"median colour difference {np.median(d):.2f} levels"
 
 
 @pytest.mark.slow
