@@ -2,7 +2,7 @@
 
 Use from a test module (or a conftest.py of your own area):
 
-    pytest_plugins = ["tests.synthetic_fixtures"]
+    pytest_plugins = ["synthetic_fixtures"]   # this exact name everywhere (tests/ is on sys.path)
 
     def test_something(synthetic_tiny):           # a worker.synthetic.SceneOutput
         photos = synthetic_tiny.capture.images     # list[Path] of JPEGs
