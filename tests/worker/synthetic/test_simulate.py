@@ -242,3 +242,22 @@ def test_tiny_is_reconstructable_by_pycolmap(synthetic_tiny: SceneOutput, tmp_pa
     maps = pycolmap.incremental_mapping(db, images, tmp_path)
     assert maps, "pycolmap found no reconstruction"
     assert max(m.num_reg_images() for m in maps.values()) >= 5
+
+
+def test_noise_and_exposure_switch_only_the_capture_photos(tmp_path: Path) -> None:
+    base = SceneSpec.from_dict({"n_photos": 3}, base=load_preset("tiny"))
+    clean = render_scene(base, tmp_path / "clean")
+    spec = SceneSpec.from_dict({"noise": True, "noise_sigma": 3.0, "exposure": True}, base=base)
+    noisy = render_scene(spec, tmp_path / "noisy")
+    for a, b in zip(clean.novel.images, noisy.novel.images, strict=True):
+        assert a.read_bytes() == b.read_bytes()  # novel views are clean references either way
+    gains, residuals = [], []
+    for a, b in zip(clean.capture.images, noisy.capture.images, strict=True):
+        ia, ib = (cv2.imread(str(p)).astype(np.float64) for p in (a, b))
+        mid = (ia > 20) & (ia < 200)  # away from clipping
+        gain = np.median(ib[mid] / ia[mid])
+        gains.append(gain)
+        residuals.append(np.std((ib - gain * ia)[mid]))
+    assert all(abs(np.log(g)) <= spec.exposure_range + 0.02 for g in gains)
+    assert max(abs(np.log(g)) for g in gains) > 0.01  # the exposure really changes between photos
+    assert all(2.0 < r < 5.0 for r in residuals), residuals  # ≈ σ = 3 levels (plus JPEG)
