@@ -127,7 +127,7 @@ def page(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Any]:
     with sync_api.sync_playwright() as p:
         context = p.chromium.launch_persistent_context(
             str(profile), executable_path=str(CHROMIUM), headless=True, args=CHROMIUM_ARGS,
-            viewport=VIEWPORT, accept_downloads=True)
+            viewport=VIEWPORT, accept_downloads=True, has_touch=True)
         pg = context.new_page()
         pg.page_errors = []  # type: ignore[attr-defined]
         pg.on("pageerror", lambda e: pg.page_errors.append(str(e)))  # type: ignore[attr-defined]
@@ -253,7 +253,11 @@ def test_viewer_streams_frames_and_walks_forward(uploaded: dict, page: Any) -> N
     assert "–" not in end["hudText"].split("latency")[1].split("ms")[0], end["hudText"]
     assert page.page_errors == []
 
-    # The README's screenshot, at the larger page size (the client sends set_viewport).
+    # The README's screenshot: a novel view halfway between two input photos, at the larger page size
+    # (the client sends set_viewport).
+    page.evaluate("""() => { const v = window.ibr.viewer, c = v.scene.cameras, i = Math.floor(c.length / 2);
+        const mid = c[i - 1].position.map((x, k) => (x + c[i].position[k]) / 2);
+        v.setPose(mid, c[i - 1].quaternion); }""")
     page.set_viewport_size(VIEWPORT)
     page.wait_for_function(f"window.ibr.viewer.lastHeader.width > {end['header']['width']}", timeout=30_000)
     wait_idle(page)
@@ -276,6 +280,50 @@ def test_mode_selector_and_nearest_photo(uploaded: dict, page: Any) -> None:
     cams = page.evaluate("window.ibr.viewer.scene.cameras.map(c => c.position)")
     assert min(float(np.linalg.norm(np.subtract(pose["position"], c))) for c in cams) < 1e-9
     page.select_option("#mode-select", state["mode"])
+
+
+def test_drag_looks_and_touch_pinch_moves(uploaded: dict, page: Any) -> None:
+    page.set_viewport_size(WALK_VIEWPORT)
+    open_viewer(page, uploaded["datasets"][0])
+    box = page.locator("#frame-canvas").bounding_box()
+    cx, cy = box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
+    start = viewer_state(page)["pose"]
+    right = np.cross(start["forward"], page.evaluate("window.ibr.viewer.frame.up"))
+
+    # Mouse drag to the right and up: look right and up; the camera does not move.
+    page.mouse.move(cx, cy)
+    page.mouse.down()
+    page.mouse.move(cx + 80, cy - 30, steps=6)
+    page.mouse.up()
+    turned = viewer_state(page)["pose"]
+    assert float(np.dot(turned["forward"], right)) > 0.1, (turned["forward"], right)
+    up = np.asarray(page.evaluate("window.ibr.viewer.frame.up"))
+    assert float(np.dot(turned["forward"], up)) > float(np.dot(start["forward"], up))
+    np.testing.assert_allclose(turned["position"], start["position"], atol=1e-12)
+
+    # Touch: two fingers spreading apart walk forward (Chrome DevTools touch events → pointer events).
+    cdp = page.context.new_cdp_session(page)
+
+    def touch(kind: str, points: list[tuple[float, float]]) -> None:
+        cdp.send("Input.dispatchTouchEvent", {
+            "type": kind, "touchPoints": [{"x": x, "y": y, "id": i} for i, (x, y) in enumerate(points)]})
+
+    touch("touchStart", [(cx - 20, cy), (cx + 20, cy)])
+    for k in range(1, 8):
+        touch("touchMove", [(cx - 20 - 8 * k, cy), (cx + 20 + 8 * k, cy)])
+    touch("touchEnd", [])
+    pinched = viewer_state(page)["pose"]
+    step = np.subtract(pinched["position"], turned["position"])
+    assert float(step @ np.asarray(turned["forward"])) > 0.9 * float(np.linalg.norm(step)) > 0, step
+
+    # One finger dragging left looks left.
+    touch("touchStart", [(cx, cy)])
+    for k in range(1, 8):
+        touch("touchMove", [(cx - 10 * k, cy)])
+    touch("touchEnd", [])
+    looked = viewer_state(page)["pose"]
+    right2 = np.cross(pinched["forward"], up)
+    assert float(np.dot(looked["forward"], right2)) < -0.05
 
 
 def test_camera_path_records_and_downloads_in_the_render_format(uploaded: dict, page: Any,
@@ -367,3 +415,27 @@ def test_reconnects_after_a_server_restart_and_resumes_the_pose(uploaded: dict, 
     page.keyboard.up("s")
     page.wait_for_timeout(300)
     assert viewer_state(page)["frames"] > after["frames"], "no frames after the reconnect when moving"
+
+
+def test_a_refused_upload_shows_the_server_detail(server: LiveServer, page: Any, tmp_path: Path) -> None:
+    fake = tmp_path / "not-a-photo.jpg"
+    fake.write_bytes(b"this is text, not a JPEG")
+    page.goto(f"{server.url}/#/")
+    page.wait_for_selector("#upload-view:not([hidden])")
+    page.set_input_files("#photo-input", [str(fake)])
+    page.click("#upload-button")
+    page.wait_for_selector("#upload-error:not([hidden])", timeout=20_000)
+    text = page.inner_text("#upload-error")
+    assert text.startswith("HTTP 4") and "not-a-photo.jpg" in text, text
+
+
+def test_delete_removes_the_dataset_from_the_list(uploaded: dict, server: LiveServer, page: Any) -> None:
+    """Last: it deletes the dataset the other tests use."""
+    did = uploaded["datasets"][0]
+    page.goto(f"{server.url}/#/")
+    button = page.locator(f"#dataset-list li[data-dataset-id='{did}'] button.delete")
+    button.click()
+    assert button.inner_text() == "really delete?"
+    button.click()
+    page.wait_for_selector(f"#dataset-list li[data-dataset-id='{did}']", state="detached", timeout=10_000)
+    assert page.is_visible("#datasets-empty")
