@@ -17,9 +17,11 @@ Then every remaining component must be *at infinity*: warped by the rotation-onl
 H∞ = K_j R_j R_iᵀ K_i⁻¹ into the `consistency_views` registered views nearest to this one, its pixels
 must keep their colour (RGB distance ≤ `consistency_rgb` in at least one view, after matching the
 neighbour's exposure by a per-channel gain) — at most
-`max_inconsistent` of the pixels seen by a neighbour may change. Blank walls and depthless textures
-touching the top border (which the cut alone would call sky) move with parallax and fail; sky does
-not move. Without registered neighbours this check is skipped (and the reason says so).
+`max_inconsistent` of the pixels seen by a neighbour may change, and no fronto-parallel plane at a
+typical scene depth (`plane_percentiles`) may explain it better by more than `infinity_margin`.
+Blank walls and depthless textures touching the top border (which the cut alone would call sky) move
+with parallax, or fit their own depth better than infinity, and fail; sky does not move. Without
+registered neighbours this check is skipped (and the reason says so).
 
 The sky depth is the `depth_percentile` percentile of the image's sample depths × `depth_factor`. The cut
 runs at `work_width` pixels wide at most (the mask is scaled back up, nearest neighbour).
@@ -88,6 +90,10 @@ class Config:
     """…and the neighbours see at least this fraction of it (else it cannot be shown to be sky)."""
     min_component: float = 0.001
     """Sky components smaller than this fraction of the image are dropped."""
+    plane_percentiles: tuple[float, ...] = (50.0, 95.0)
+    """Finite-depth alternatives: fronto-parallel planes at these percentiles of the sample depths."""
+    infinity_margin: float = 0.15
+    """Sky must move at most this much more (fraction of pixels) under H∞ than under any finite plane."""
 
 
 @dataclass
@@ -170,14 +176,20 @@ def sky_cut(image: NDArray[np.uint8], labels: NDArray[np.int32], depthless: NDAr
 
 
 def infinity_warps(image: NDArray[np.uint8], camera: Camera,
-                   neighbours: list[tuple[NDArray[np.uint8], Camera]],
+                   neighbours: list[tuple[NDArray[np.uint8], Camera]], depth: float = np.inf,
                    ) -> list[tuple[NDArray[np.float32], NDArray[np.bool_]]]:
     """Each neighbour image warped into this view as if everything were at infinity (H∞ = K_j R_j R_iᵀ
-    K_i⁻¹), as float RGB, with the mask of pixels whose ray lands inside it."""
+    K_i⁻¹), or on the fronto-parallel plane at `depth` (H = K_j (R_rel + t_rel·(0,0,1)/depth) K_i⁻¹),
+    as float RGB, with the mask of pixels whose ray lands inside it."""
     h, w = image.shape[:2]
     out = []
     for img_j, cam_j in neighbours:
-        H = cam_j.K @ cam_j.R @ camera.R.T @ np.linalg.inv(camera.K)
+        R_rel = cam_j.R @ camera.R.T
+        M = R_rel.copy()
+        if np.isfinite(depth):
+            t_rel = cam_j.t - R_rel @ camera.t
+            M[:, 2] += t_rel / depth
+        H = cam_j.K @ M @ np.linalg.inv(camera.K)
         warped = cv2.warpPerspective(img_j, H, (w, h), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP)
         inside = cv2.warpPerspective(np.full(img_j.shape[:2], 255, np.uint8), H, (w, h),
                                      flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP) == 255
@@ -185,27 +197,27 @@ def infinity_warps(image: NDArray[np.uint8], camera: Camera,
     return out
 
 
-def reject_moving_components(image: NDArray[np.uint8], mask: NDArray[np.bool_],
-                             warps: list[tuple[NDArray[np.float32], NDArray[np.bool_]]], config: Config,
-                             ) -> tuple[NDArray[np.bool_], float]:
-    """Keep the connected components of `mask` that stay put under the infinite homography.
+def component_motion(image: NDArray[np.uint8], comp: NDArray[np.int32], count: int,
+                     warps: list[tuple[NDArray[np.float32], NDArray[np.bool_]]], config: Config,
+                     ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Per connected component 1..count-1 of `comp`: (fraction of its seen pixels that moved, fraction
+    of it seen) under one set of neighbour warps.
 
-    Per component and neighbour, the neighbour's exposure is matched by a per-channel gain (ratio of
+    Per component and neighbour the neighbour's exposure is matched by a per-channel gain (ratio of
     medians over the component); a pixel *moved* when in every neighbour that sees it the RGB distance
-    exceeds `consistency_rgb`. A component is kept when neighbours see at least `min_seen` of it and at
-    most `max_inconsistent` of what they see moved; components under `min_component` of the image are
-    dropped. → (kept mask, the moved fraction over all candidate pixels seen).
+    exceeds `consistency_rgb`.
     """
-    n, comp = cv2.connectedComponents(mask.astype(np.uint8), connectivity=8)
-    keep = np.zeros(n, dtype=bool)
+    moved_frac = np.ones(count)
+    seen_frac = np.zeros(count)
     img = image.astype(np.float32)
-    total_seen = total_moved = 0
-    for c in range(1, n):
-        ys, xs = np.nonzero(comp == c)
-        if ys.size < config.min_component * mask.size:
-            continue
-        best = np.full(ys.size, np.inf, dtype=np.float32)
-        seen = np.zeros(ys.size, dtype=bool)
+    flat = comp.reshape(-1)
+    order = np.argsort(flat, kind="stable")
+    offsets = np.searchsorted(flat[order], np.arange(count + 1))
+    for c in range(1, count):
+        idx = order[offsets[c]:offsets[c + 1]]
+        ys, xs = np.divmod(idx, comp.shape[1])
+        best = np.full(idx.size, np.inf, dtype=np.float32)
+        seen = np.zeros(idx.size, dtype=bool)
         mine = img[ys, xs]
         for warped, inside in warps:
             ins = inside[ys, xs]
@@ -216,12 +228,38 @@ def reject_moving_components(image: NDArray[np.uint8], mask: NDArray[np.bool_],
             dist = np.sqrt(((mine - theirs * np.clip(gain, 0.5, 2.0)) ** 2).sum(axis=1))
             best = np.where(ins, np.minimum(best, dist), best)
             seen |= ins
-        moved = int((seen & (best > config.consistency_rgb)).sum())
-        total_seen += int(seen.sum())
-        total_moved += moved
-        keep[c] = seen.mean() >= config.min_seen and moved <= config.max_inconsistent * seen.sum()
+        if idx.size:
+            seen_frac[c] = seen.mean()
+            moved_frac[c] = (seen & (best > config.consistency_rgb)).sum() / max(int(seen.sum()), 1)
+    return moved_frac, seen_frac
+
+
+def reject_moving_components(image: NDArray[np.uint8], mask: NDArray[np.bool_],
+                             at_infinity: list[tuple[NDArray[np.float32], NDArray[np.bool_]]],
+                             at_depths: list[list[tuple[NDArray[np.float32], NDArray[np.bool_]]]],
+                             config: Config) -> tuple[NDArray[np.bool_], float]:
+    """Keep the connected components of `mask` that are at infinity → (kept mask, moved fraction of
+    the largest candidate component under H∞).
+
+    A component is kept when neighbours see at least `min_seen` of it, at most `max_inconsistent` of
+    what they see moved under H∞, and H∞ explains it nearly as well as the best of the finite-depth
+    plane warps `at_depths` (moved(∞) ≤ moved(depth) + `infinity_margin`): a uniform wall stays put
+    under any warp except at its edges, and fits its own depth better than infinity. Components
+    under `min_component` of the image are dropped.
+    """
+    n, labelled = cv2.connectedComponents(mask.astype(np.uint8), connectivity=8)
+    comp = np.asarray(labelled, dtype=np.int32)
+    area = np.bincount(comp.reshape(-1), minlength=n)
+    moved, seen = component_motion(image, comp, n, at_infinity, config)
+    keep = (area >= config.min_component * mask.size) & (seen >= config.min_seen)
+    keep &= moved <= config.max_inconsistent
+    for warps in at_depths:
+        moved_z, _ = component_motion(image, comp, n, warps, config)
+        keep &= moved <= moved_z + config.infinity_margin
+    keep[0] = False
+    largest = int(np.argmax(area[1:])) + 1 if n > 1 else 0
     out: NDArray[np.bool_] = keep[comp] & mask
-    return out, total_moved / max(total_seen, 1)
+    return out, float(moved[largest]) if n > 1 else 0.0
 
 
 def nearest_views(i: int, cameras: list[Camera | None], count: int) -> list[int]:
@@ -263,13 +301,15 @@ def detect_sky(image: NDArray[np.uint8], sp: ImageSuperpixels, samples: ImageSam
     reason = f"depthless superpixels cover {100 * top_cover:.1f} % of the top border"
     if camera is not None and neighbours:
         candidates = float(mask.mean())
+        at_depths = [infinity_warps(image, camera, neighbours, depth=float(z))
+                     for z in np.percentile(depths, config.plane_percentiles)]
         mask, moved_frac = reject_moving_components(image, mask, infinity_warps(image, camera, neighbours),
-                                                    config)
+                                                    at_depths, config)
         if not mask.any():
             return ImageSky(False, f"{reason}, but the sky candidate ({100 * candidates:.1f} % of the image) "
                                    f"is not at infinity: {100 * moved_frac:.0f} % of it moves in "
-                                   f"neighbouring views (blank wall?)", None, float("nan"),
-                            time.perf_counter() - t0)
+                                   f"neighbouring views, or a finite plane explains it better (blank wall?)",
+                            None, float("nan"), time.perf_counter() - t0)
         reason += f"; at infinity in {len(neighbours)} neighbouring views"
     else:
         reason += "; no registered neighbour view to check it is at infinity"
