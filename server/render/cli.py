@@ -16,6 +16,12 @@ entry point the API's camera-path render jobs call (server.render_jobs).
 
 from __future__ import annotations
 
+import os
+
+# Before numpy loads: OpenBLAS's threads spin on a loaded machine — (N, 3) @ (3, 3) products (every
+# projection) took 0.86 s with its default threads vs 0.027 s with one on the shared 2-core box.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
 import argparse
 import json
 import logging
