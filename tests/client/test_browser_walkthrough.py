@@ -346,6 +346,14 @@ def test_camera_path_records_and_downloads_in_the_render_format(uploaded: dict, 
         assert len(f["position"]) == 3 and abs(np.linalg.norm(f["quaternion"]) - 1) < 1e-6
     xs = np.array([f["position"] for f in doc["frames"]])
     assert np.linalg.norm(xs[-1] - xs[0]) > 0, "the recorded path does not move"
+    # Replay drives the viewer along the recorded frames and stops on the last one.
+    first = doc["frames"][0]
+    page.evaluate("f => window.ibr.viewer.setPose(f.position, f.quaternion)", first)
+    page.click("#replay-button")
+    page.wait_for_function("document.getElementById('path-status').textContent.startsWith('replayed')",
+                           timeout=20_000)
+    replayed = viewer_state(page)["pose"]["position"]
+    np.testing.assert_allclose(replayed, doc["frames"][-1]["position"], atol=1e-9)
     # The document `ibr render --path` reads, parsed by its own parser.
     from server.render.cli import camera_path_from_doc
 
@@ -415,6 +423,21 @@ def test_reconnects_after_a_server_restart_and_resumes_the_pose(uploaded: dict, 
     page.keyboard.up("s")
     page.wait_for_timeout(300)
     assert viewer_state(page)["frames"] > after["frames"], "no frames after the reconnect when moving"
+
+
+def test_full_screen_button(uploaded: dict, page: Any) -> None:
+    open_viewer(page, uploaded["datasets"][0])
+    page.click("#fullscreen-button")
+    page.wait_for_function("document.fullscreenElement === document.getElementById('stage')", timeout=5_000)
+    page.keyboard.press("f")
+    page.wait_for_function("document.fullscreenElement === null", timeout=5_000)
+
+
+def test_unknown_dataset_says_so_and_stops_retrying(server: LiveServer, page: Any) -> None:
+    page.goto(f"{server.url}/#/view/0123456789abcdef")
+    page.wait_for_function("window.ibr.viewer && window.ibr.viewer.connState === 'failed'", timeout=10_000)
+    assert "no such dataset" in page.inner_text("#disconnected")
+    page.goto(f"{server.url}/#/")
 
 
 def test_a_refused_upload_shows_the_server_detail(server: LiveServer, page: Any, tmp_path: Path) -> None:
