@@ -52,7 +52,7 @@ FRAME_HEADER_LENGTH = struct.Struct("<I")
 MAX_FRAME_HEADER_BYTES = 64 * 1024
 
 RenderMode = str
-"""A render mode name, one of `SceneInfo.modes` (e.g. "ours", "ours-nosynth", "ulr", "videomesh", "nearest")."""
+"""A render mode name, one of `SceneInfo.modes` ("ours", "ours-nosynth", "ulr", "videomesh", "nearest")."""
 
 
 class CloseCode(IntEnum):
@@ -96,9 +96,12 @@ class Hello(_Message):
     protocol_version: int = PROTOCOL_VERSION
     width: int = Field(gt=0, description="viewport width in pixels")
     height: int = Field(gt=0, description="viewport height in pixels")
-    fov_y: Finite | None = Field(default=None, gt=0, lt=math.pi, description="vertical field of view, radians")
+    fov_y: Finite | None = Field(
+        default=None, gt=0, lt=math.pi, description="vertical field of view, radians"
+    )
     intrinsics: tuple[Finite, Finite, Finite, Finite] | None = Field(
-        default=None, description="(fx, fy, cx, cy) in pixels of the viewport; pixel centres at integers")
+        default=None, description="(fx, fy, cx, cy) in pixels of the viewport; pixel centres at integers"
+    )
     quality: int = Field(default=85, ge=1, le=100, description="JPEG quality of full (resting) frames")
     mode: RenderMode = Field(default="ours", description="render mode, one of SceneInfo.modes")
     adaptive: bool = Field(default=True, description="reduce size/quality while the pose moves")
@@ -149,8 +152,9 @@ class SetMode(_Message):
     mode: RenderMode | None = None
     quality: int | None = Field(default=None, ge=1, le=100)
     adaptive: bool | None = None
-    exclude: list[int] | None = Field(default=None, description="input image indices not to use "
-                                      "(leave-one-out comparison)")
+    exclude: list[int] | None = Field(
+        default=None, description="input image indices not to use (leave-one-out comparison)"
+    )
 
 
 class StatsRequest(_Message):
@@ -261,8 +265,8 @@ class Stats(_Message):
 
 ServerMessage = Annotated[SceneInfo | Error | Stats, Field(discriminator="type")]
 
-_client_adapter: TypeAdapter[Any] = TypeAdapter(ClientMessage)
-_server_adapter: TypeAdapter[Any] = TypeAdapter(ServerMessage)
+CLIENT_ADAPTER: TypeAdapter[Any] = TypeAdapter(ClientMessage)
+SERVER_ADAPTER: TypeAdapter[Any] = TypeAdapter(ServerMessage)
 CLIENT_TYPES = ("hello", "pose", "set_viewport", "set_mode", "stats_request")
 
 
@@ -291,16 +295,18 @@ def parse_client_message(text: str | bytes) -> Hello | Pose | SetViewport | SetM
         raise MessageError("invalid_message", "a message must be a JSON object with a 'type'")
     kind = doc.get("type")
     if kind not in CLIENT_TYPES:
-        raise MessageError("unknown_type", f"unknown message type {kind!r}; expected one of {list(CLIENT_TYPES)}")
+        raise MessageError(
+            "unknown_type", f"unknown message type {kind!r}; expected one of {list(CLIENT_TYPES)}"
+        )
     try:
-        return _client_adapter.validate_python(doc)  # type: ignore[no-any-return]
+        return CLIENT_ADAPTER.validate_python(doc)  # type: ignore[no-any-return]
     except ValueError as e:
         raise MessageError("invalid_message", f"invalid {kind!r} message: {_short(e)}") from e
 
 
 def parse_server_message(text: str | bytes) -> SceneInfo | Error | Stats:
     """Decode one server JSON text message (for clients and tests)."""
-    return _server_adapter.validate_json(text)  # type: ignore[no-any-return]
+    return SERVER_ADAPTER.validate_json(text)  # type: ignore[no-any-return]
 
 
 def _short(e: Exception) -> str:
@@ -325,11 +331,19 @@ def decode_frame(data: bytes) -> tuple[FrameHeader, bytes]:
     if n > MAX_FRAME_HEADER_BYTES or FRAME_HEADER_LENGTH.size + n > len(data):
         raise ValueError(f"frame header length {n} exceeds the message ({len(data)} bytes)")
     start = FRAME_HEADER_LENGTH.size
-    header = FrameHeader.model_validate_json(data[start:start + n])
-    return header, bytes(data[start + n:])
+    header = FrameHeader.model_validate_json(data[start : start + n])
+    return header, bytes(data[start + n :])
 
 
 ALL_MESSAGES: tuple[type[BaseModel], ...] = (
-    Hello, Pose, SetViewport, SetMode, StatsRequest, SceneInfo, Error, Stats, FrameHeader,
+    Hello,
+    Pose,
+    SetViewport,
+    SetMode,
+    StatsRequest,
+    SceneInfo,
+    Error,
+    Stats,
+    FrameHeader,
 )
 """Every message type, in the order the schema lists them."""

@@ -39,8 +39,11 @@ class BuildOptions(BaseModel):
 
     use_known_cameras: bool = True
     """Use the photoset's cameras.json instead of SfM when present."""
-    set: list[str] = Field(default_factory=list, max_length=64,
-                           description="stage options as `ibr build --set STAGE.FIELD=VALUE`")
+    set: list[str] = Field(
+        default_factory=list,
+        max_length=64,
+        description="stage options as `ibr build --set STAGE.FIELD=VALUE`",
+    )
     name: str | None = Field(default=None, max_length=200, description="display name of the dataset")
 
 
@@ -70,7 +73,9 @@ class Job(BaseModel):
     started_ms: float | None
     finished_ms: float | None
     photoset_id: str | None = None
-    dataset_id: str | None = Field(default=None, description="build: the dataset published; render: its source")
+    dataset_id: str | None = Field(
+        default=None, description="build: the dataset published; render: its source"
+    )
     result: dict[str, Any] | None = Field(default=None, description="render: {video: URL, frames, fps}")
 
 

@@ -13,8 +13,6 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from pydantic import TypeAdapter
-
 from proto import messages
 
 SCHEMA_PATH = Path(__file__).resolve().parent / "schema" / "messages.schema.json"
@@ -28,8 +26,11 @@ def messages_schema() -> dict[str, Any]:
         defs.update(schema.pop("$defs", {}))
         defs[cls.__name__] = schema
     unions = {}
-    for key, union in (("client_message", messages.ClientMessage), ("server_message", messages.ServerMessage)):
-        s = TypeAdapter(union).json_schema(ref_template="#/$defs/{model}")
+    for key, adapter in (
+        ("client_message", messages.CLIENT_ADAPTER),
+        ("server_message", messages.SERVER_ADAPTER),
+    ):
+        s = adapter.json_schema(ref_template="#/$defs/{model}")
         defs.update(s.pop("$defs", {}))
         unions[key] = s
     return {

@@ -42,17 +42,22 @@ def create_app(settings: Settings | None = None, tasks: Any = None) -> FastAPI:
             if service is not None:
                 service.close()
 
-    app = FastAPI(title="ibr walkthrough service", version=API_VERSION, lifespan=lifespan,
-                  description="Upload photos, build packaged warp datasets, stream free-viewpoint "
-                              "walkthroughs. See docs/api.md and docs/protocol.md.")
+    app = FastAPI(
+        title="ibr walkthrough service",
+        version=API_VERSION,
+        lifespan=lifespan,
+        description="Upload photos, build packaged warp datasets, stream free-viewpoint "
+        "walkthroughs. See docs/api.md and docs/protocol.md.",
+    )
     app.state.settings = settings
     app.state.storage = storage
     app.state.tasks = tasks
     app.state.render_service = None  # created by the first render session (server.api.routes.sessions)
     app.state.session_counts = {}
     if settings.cors_origins:
-        app.add_middleware(CORSMiddleware, allow_origins=settings.cors_origins,
-                           allow_methods=["*"], allow_headers=["*"])
+        app.add_middleware(
+            CORSMiddleware, allow_origins=settings.cors_origins, allow_methods=["*"], allow_headers=["*"]
+        )
     for module in (health, photosets, jobs, datasets, sessions):
         app.include_router(module.router)
     web = settings.web_dir

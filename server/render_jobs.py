@@ -48,8 +48,13 @@ def validate_render_request(body: dict[str, Any]) -> dict[str, Any]:
     return body
 
 
-def render_camera_path(dataset_dir: Path, options: dict[str, Any], out: Path, backend: str = "gl",
-                       progress: Callable[[float], None] | None = None) -> dict[str, Any]:
+def render_camera_path(
+    dataset_dir: Path,
+    options: dict[str, Any],
+    out: Path,
+    backend: str = "gl",
+    progress: Callable[[float], None] | None = None,
+) -> dict[str, Any]:
     """Render the camera path in `options` over the dataset to `out` (MP4); returns {frames, fps, ...}.
     Raises CameraPathError / PackageError (permanent) with a user-facing message."""
     from server.render.cli import render_path_video

@@ -23,7 +23,9 @@ from typing import Any
 log = logging.getLogger(__name__)
 
 
-def seed_scene(storage: Any, tasks: Any, scene_dir: Path, options: dict[str, Any] | None = None) -> str | None:
+def seed_scene(
+    storage: Any, tasks: Any, scene_dir: Path, options: dict[str, Any] | None = None
+) -> str | None:
     """Upload `scene_dir` (images/ + cameras.json) as a photoset and queue its build, unless a live or
     succeeded job from the same folder exists. Returns the job id queued or found."""
     from proto.rest import BuildOptions
@@ -59,24 +61,29 @@ def seed_scene(storage: Any, tasks: Any, scene_dir: Path, options: dict[str, Any
 
 
 def main(argv: list[str]) -> int:
-    parser = argparse.ArgumentParser(prog="ibr serve", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        prog="ibr serve", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--host", default="127.0.0.1")
     parser.add_argument("--port", type=int, default=8000)
     parser.add_argument("--storage", type=Path, help="storage root (IBR_STORAGE; default data/ibr-storage)")
     parser.add_argument("--seed-scene", type=Path, help="upload and build this scene folder at start-up")
-    parser.add_argument("--workers", type=int, help="embedded consumer threads (IBR_EMBEDDED_WORKERS; "
-                                                    "0: none, e.g. with Redis workers)")
+    parser.add_argument(
+        "--workers",
+        type=int,
+        help="embedded consumer threads (IBR_EMBEDDED_WORKERS; 0: none, e.g. with Redis workers)",
+    )
     parser.add_argument("--backend", choices=("gl", "reference"), help="render backend (IBR_RENDER_BACKEND)")
     parser.add_argument("--log-level", default="info")
     args = parser.parse_args(argv)
-    logging.basicConfig(level=args.log_level.upper(),
-                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    logging.basicConfig(
+        level=args.log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s"
+    )
 
     import uvicorn
 
     from server.app import create_app
-    from server.core.config import Settings
+    from server.core.config import Settings, TokenSpec
     from server.storage import Storage
     from worker.tasks import make_tasks
 
@@ -91,7 +98,7 @@ def main(argv: list[str]) -> int:
     dev_token = None
     if not settings.tokens:
         dev_token = secrets.token_urlsafe(18)
-        settings = settings.model_copy(update={"tokens": Settings(tokens=dev_token).tokens})
+        settings = settings.model_copy(update={"tokens": [TokenSpec(token=dev_token, name="dev")]})
     tasks = make_tasks(settings)
     storage = Storage(settings.storage)
 
@@ -100,8 +107,19 @@ def main(argv: list[str]) -> int:
         env["IBR_QUEUE_URL"] = settings.queue_url
     child = None
     if settings.embedded_workers > 0:
-        child = subprocess.Popen([sys.executable, "-m", "proto.cli", "worker", "--workers",
-                                  str(settings.embedded_workers), "--parent-pid", str(os.getpid())], env=env)
+        child = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "proto.cli",
+                "worker",
+                "--workers",
+                str(settings.embedded_workers),
+                "--parent-pid",
+                str(os.getpid()),
+            ],
+            env=env,
+        )
     reaper = tasks.reaper().start()
     try:
         if args.seed_scene is not None:

@@ -123,7 +123,9 @@ class Storage:
             finally:
                 fcntl.flock(f.fileno(), fcntl.LOCK_UN)
 
-    def update_job(self, jid: str, change: Callable[[dict[str, Any]], dict[str, Any] | None]) -> dict[str, Any]:
+    def update_job(
+        self, jid: str, change: Callable[[dict[str, Any]], dict[str, Any] | None]
+    ) -> dict[str, Any]:
         """Read-modify-write a job record under its lock. `change` edits the dict in place (or returns
         None to leave it untouched); the new record is written atomically and returned."""
         with self.job_lock(jid):
@@ -162,8 +164,9 @@ class Storage:
                     out.append(_read_json(d / "dataset.json", d.name))
         return sorted(out, key=lambda m: m.get("created_ms", 0))
 
-    def publish_dataset(self, did: str, build_dir: Path, meta: dict[str, Any],
-                        skip: tuple[str, ...] = ("cache", "claims")) -> Path:
+    def publish_dataset(
+        self, did: str, build_dir: Path, meta: dict[str, Any], skip: tuple[str, ...] = ("cache", "claims")
+    ) -> Path:
         """Assemble the build's output (minus its cache) in datasets/.tmp-<id>, then rename it into place.
 
         Files are hard-linked when possible (same file system), copied otherwise. A crash at any point

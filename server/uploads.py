@@ -181,8 +181,9 @@ class PhotosetWriter:
                 _check_zip_entry(info)
             declared = sum(i.file_size for i in infos if not _skipped_zip_entry(i))
             if self.budget["used"] + declared > self.limit:
-                raise UploadError(413, f"{filename}: uncompressed size {declared} exceeds the limit "
-                                       f"of {self.limit} bytes")
+                raise UploadError(
+                    413, f"{filename}: uncompressed size {declared} exceeds the limit of {self.limit} bytes"
+                )
             for info in infos:
                 if _skipped_zip_entry(info):
                     continue
@@ -195,9 +196,14 @@ class PhotosetWriter:
     def publish(self, name: str | None) -> dict[str, Any]:
         if not self.files:
             raise UploadError(422, "no photos in the upload (send JPEG/PNG files or one zip of them)")
-        meta = {"id": self.id, "name": (name or f"photoset {self.id[:6]}")[:200], "created_ms": now_ms(),
-                "files": sorted(self.files, key=lambda f: f["name"]),
-                "total_bytes": sum(f["bytes"] for f in self.files), "has_cameras": self.has_cameras}
+        meta = {
+            "id": self.id,
+            "name": (name or f"photoset {self.id[:6]}")[:200],
+            "created_ms": now_ms(),
+            "files": sorted(self.files, key=lambda f: f["name"]),
+            "total_bytes": sum(f["bytes"] for f in self.files),
+            "has_cameras": self.has_cameras,
+        }
         return self.storage.publish_photoset(self.id, self.tmp, meta)
 
     def discard(self) -> None:

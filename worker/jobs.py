@@ -47,10 +47,25 @@ def worker_id() -> str:
 def new_job_record(kind: str, **fields: Any) -> dict[str, Any]:
     """A fresh queued job record."""
     t = now_ms()
-    return {"id": new_id(), "kind": kind, "state": "queued", "stage": None, "progress": 0.0,
-            "timings": {}, "error": None, "log": [], "attempts": 0, "lease": None,
-            "created_ms": t, "updated_ms": t, "started_ms": None, "finished_ms": None,
-            "dataset_id": None, "result": None, **fields}
+    return {
+        "id": new_id(),
+        "kind": kind,
+        "state": "queued",
+        "stage": None,
+        "progress": 0.0,
+        "timings": {},
+        "error": None,
+        "log": [],
+        "attempts": 0,
+        "lease": None,
+        "created_ms": t,
+        "updated_ms": t,
+        "started_ms": None,
+        "finished_ms": None,
+        "dataset_id": None,
+        "result": None,
+        **fields,
+    }
 
 
 def append_log(rec: dict[str, Any], line: str) -> None:
@@ -109,9 +124,13 @@ class Heartbeat:
 class JobRunner:
     """Runs build and render jobs recorded under `storage`; `enqueue_*` put follow-up tasks on the queue."""
 
-    def __init__(self, settings: Settings, storage: Storage,
-                 enqueue_job: Callable[[str], None],
-                 enqueue_part: Callable[[str, str, int], None]) -> None:
+    def __init__(
+        self,
+        settings: Settings,
+        storage: Storage,
+        enqueue_job: Callable[[str], None],
+        enqueue_part: Callable[[str, str, int], None],
+    ) -> None:
         self.settings = settings
         self.storage = storage
         self.enqueue_job = enqueue_job
@@ -130,8 +149,11 @@ class JobRunner:
                 return
             rec["attempts"] = int(rec.get("attempts", 0)) + 1
             if rec["attempts"] > self.settings.job_max_attempts:
-                _fail(rec, f"gave up after {self.settings.job_max_attempts} attempts "
-                           f"(last: {rec.get('error') or 'worker lost'})")
+                _fail(
+                    rec,
+                    f"gave up after {self.settings.job_max_attempts} attempts "
+                    f"(last: {rec.get('error') or 'worker lost'})",
+                )
                 return
             if rec["attempts"] > 1:
                 append_log(rec, f"attempt {rec['attempts']} by {owner} (resuming from cached stages)")
@@ -262,23 +284,37 @@ class JobRunner:
                     # this coordinator, including waits for parts computed by other workers)
                     pipe.timings[st.name] = pipe.timings.get(st.name, 0.0) + parts_s
 
-        manifest = run_build(photoset / "photos", out_dir, cameras_file, config, progress=progress,
-                             on_pipeline=fan_out)
+        manifest = run_build(
+            photoset / "photos", out_dir, cameras_file, config, progress=progress, on_pipeline=fan_out
+        )
         if not isinstance(manifest, dict):
             raise BuildError("the build produced no manifest")
         pset = self.storage.get_photoset(rec["photoset_id"])
-        meta = {"id": jid, "job_id": jid, "photoset_id": rec["photoset_id"],
-                "name": options.name or pset.get("name") or jid, "created_ms": now_ms(),
-                "n_images": len(manifest.get("images", [])),
-                "timings": manifest.get("timings", {})}
+        meta = {
+            "id": jid,
+            "job_id": jid,
+            "photoset_id": rec["photoset_id"],
+            "name": options.name or pset.get("name") or jid,
+            "created_ms": now_ms(),
+            "n_images": len(manifest.get("images", [])),
+            "timings": manifest.get("timings", {}),
+        }
         write_thumbnail(photoset / "photos", out_dir / "thumbnail.jpg")
         # Publish while we still own the lease, so a taken-over job cannot publish twice differently.
         self._owned_update(jid, owner, lambda r: r.update(stage="publish"))
         self.storage.publish_dataset(jid, out_dir, meta)
 
         def done(r: dict[str, Any]) -> None:
-            r.update(state="succeeded", stage="done", progress=1.0, dataset_id=jid, lease=None,
-                     finished_ms=now_ms(), timings=manifest.get("timings", {}), error=None)
+            r.update(
+                state="succeeded",
+                stage="done",
+                progress=1.0,
+                dataset_id=jid,
+                lease=None,
+                finished_ms=now_ms(),
+                timings=manifest.get("timings", {}),
+                error=None,
+            )
 
         self._owned_update(jid, owner, done)
         log.info("job %s succeeded: dataset %s", jid, jid)
@@ -356,7 +392,9 @@ class JobRunner:
                     progressed = True
                     pipe.progress(stage, (n - len(pending)) / max(n, 1))
             if pending and not progressed:
-                time.sleep(0.2)  # parts claimed by live workers: wait for them (or for their claims to go stale)
+                time.sleep(
+                    0.2
+                )  # parts claimed by live workers: wait for them (or for their claims to go stale)
 
     def run_part(self, jid: str, stage: str, i: int) -> None:
         """A fanned-out part task: compute part i of `stage` unless done or claimed by someone else."""
@@ -375,9 +413,12 @@ class JobRunner:
             photoset = self.storage.photoset_dir(rec["photoset_id"])
             options = BuildOptions.model_validate(rec.get("options") or {})
             cameras = photoset / "cameras.json"
-            pipe = make_pipeline(photoset / "photos", self.storage.job_dir(jid) / "build",
-                                 cameras if options.use_known_cameras and cameras.is_file() else None,
-                                 build_config(options))
+            pipe = make_pipeline(
+                photoset / "photos",
+                self.storage.job_dir(jid) / "build",
+                cameras if options.use_known_cameras and cameras.is_file() else None,
+                build_config(options),
+            )
             self._compute_part(jid, owner, pipe, stage, i)
         except Exception:
             # The coordinator will compute this part itself and report the error with the job.
@@ -393,14 +434,28 @@ class JobRunner:
         out = self.storage.render_path(jid)
 
         def progress(frac: float) -> None:
-            self._owned_update(jid, owner, lambda r: r.update(stage="render", progress=round(min(0.99, frac), 4)))
+            self._owned_update(
+                jid, owner, lambda r: r.update(stage="render", progress=round(min(0.99, frac), 4))
+            )
 
-        info = render_camera_path(self.storage.dataset_dir(rec["dataset_id"]), rec["options"], out,
-                                  backend=self.settings.render_backend, progress=progress)
+        info = render_camera_path(
+            self.storage.dataset_dir(rec["dataset_id"]),
+            rec["options"],
+            out,
+            backend=self.settings.render_backend,
+            progress=progress,
+        )
 
         def done(r: dict[str, Any]) -> None:
-            r.update(state="succeeded", stage="done", progress=1.0, lease=None, finished_ms=now_ms(),
-                     result={"video": f"/v1/jobs/{jid}/video", **info}, error=None)
+            r.update(
+                state="succeeded",
+                stage="done",
+                progress=1.0,
+                lease=None,
+                finished_ms=now_ms(),
+                result={"video": f"/v1/jobs/{jid}/video", **info},
+                error=None,
+            )
 
         self._owned_update(jid, owner, done)
 
@@ -413,41 +468,46 @@ class JobRunner:
         for rec in self.storage.list_jobs():
             if rec.get("state") != "running":
                 continue
-            timed_out = rec.get("started_ms") and t - float(rec["started_ms"]) > self.settings.job_timeout_s * 1000
+            started = rec.get("started_ms")
+            timed_out = bool(started) and t - float(started or 0) > self.settings.job_timeout_s * 1000
             if not lease_is_stale(rec, t) and not timed_out:
                 continue
-            action: dict[str, str] = {}
-
-            def change(r: dict[str, Any], timed_out: bool = bool(timed_out)) -> None:
-                if r["state"] != "running":
-                    return
-                if timed_out:
-                    _fail(r, f"timed out after {self.settings.job_timeout_s:.0f} s")
-                    action["a"] = "failed"
-                    return
-                if not lease_is_stale(r):
-                    return
-                owner = (r.get("lease") or {}).get("owner")
-                if int(r.get("attempts", 0)) >= self.settings.job_max_attempts:
-                    _fail(r, f"worker {owner} lost and no attempts left "
-                             f"({self.settings.job_max_attempts})")
-                    action["a"] = "failed"
-                    return
-                append_log(r, f"worker {owner} stopped renewing its lease; re-enqueued")
-                r["state"] = "queued"
-                r["lease"] = None
-                action["a"] = "requeued"
-
             try:
-                self.storage.update_job(rec["id"], change)
+                action = self._reap_one(rec["id"], timed_out)
             except (NotFoundError, ValueError):
                 continue
-            if action.get("a") == "requeued":
+            if action == "requeued":
                 log.warning("job %s: stale lease, re-enqueued", rec["id"])
                 self.enqueue_job(rec["id"])
             if action:
                 acted.append(rec["id"])
         return acted
+
+    def _reap_one(self, jid: str, timed_out: bool) -> str | None:
+        """Under the job's lock: fail it ("failed"), requeue it ("requeued") or leave it (None)."""
+        action: dict[str, str] = {}
+
+        def change(r: dict[str, Any]) -> None:
+            if r["state"] != "running":
+                return
+            if timed_out:
+                _fail(r, f"timed out after {self.settings.job_timeout_s:.0f} s")
+                action["a"] = "failed"
+                return
+            if not lease_is_stale(r):
+                return  # renewed meanwhile
+            owner = (r.get("lease") or {}).get("owner")
+            if int(r.get("attempts", 0)) >= self.settings.job_max_attempts:
+                _fail(r, f"worker {owner} lost and no attempts left ({self.settings.job_max_attempts})")
+                action["a"] = "failed"
+                return
+            append_log(r, f"worker {owner} stopped renewing its lease; re-enqueued")
+            r["state"] = "queued"
+            r["lease"] = None
+            action["a"] = "requeued"
+
+        self.storage.update_job(jid, change)
+        return action.get("a")
 
 
 def _fail(rec: dict[str, Any], message: str) -> None:
@@ -465,8 +525,9 @@ def write_thumbnail(photos: Path, out: Path, width: int = 320) -> None:
             continue
         h, w = im.shape[:2]
         size = (width, max(1, round(h * width / max(w, 1))))
-        ok, buf = cv2.imencode(".jpg", cv2.resize(im, size, interpolation=cv2.INTER_AREA),
-                               [cv2.IMWRITE_JPEG_QUALITY, 85])
+        ok, buf = cv2.imencode(
+            ".jpg", cv2.resize(im, size, interpolation=cv2.INTER_AREA), [cv2.IMWRITE_JPEG_QUALITY, 85]
+        )
         if ok:
             out.write_bytes(buf.tobytes())
         return

@@ -50,9 +50,12 @@ def make_tasks(settings: Settings, huey: Huey | None = None) -> Tasks:
     huey = huey or make_huey(settings)
     storage = Storage(settings.storage)
     holder: dict[str, Tasks] = {}
-    runner = JobRunner(settings, storage,
-                       enqueue_job=lambda jid: holder["t"].enqueue_job(jid),
-                       enqueue_part=lambda jid, stage, i: holder["t"].enqueue_part(jid, stage, i))
+    runner = JobRunner(
+        settings,
+        storage,
+        enqueue_job=lambda jid: holder["t"].enqueue_job(jid),
+        enqueue_part=lambda jid, stage, i: holder["t"].enqueue_part(jid, stage, i),
+    )
 
     @huey.task(name="ibr.job", retries=max(0, settings.job_max_attempts - 1), retry_delay=RETRY_DELAY_S)
     def run_job(job_id: str) -> None:

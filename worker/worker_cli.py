@@ -29,8 +29,10 @@ def _watch_parent(parent_pid: int) -> None:
 def main(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(prog="ibr worker", description=__doc__)
     parser.add_argument("--storage", type=Path, help="storage root (IBR_STORAGE)")
-    parser.add_argument("--queue-url", help="redis://host:port/db (IBR_QUEUE_URL); default: SQLite "
-                                            "queue under the storage root")
+    parser.add_argument(
+        "--queue-url",
+        help="redis://host:port/db (IBR_QUEUE_URL); default: SQLite queue under the storage root",
+    )
     parser.add_argument("--workers", type=int, default=1, help="consumer threads (default 1)")
     parser.add_argument("--parent-pid", type=int, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
@@ -50,10 +52,15 @@ def main(argv: list[str]) -> int:
     reaper = tasks.reaper().start()
     if args.parent_pid:
         threading.Thread(target=_watch_parent, args=(args.parent_pid,), daemon=True).start()
-    log.info("ibr worker: %d thread(s), queue %s, storage %s", args.workers, queue_description(settings),
-             Path(settings.storage).resolve())
-    consumer = tasks.huey.create_consumer(workers=max(1, args.workers), worker_type="thread",
-                                          periodic=False, initial_delay=0.05, max_delay=0.5)
+    log.info(
+        "ibr worker: %d thread(s), queue %s, storage %s",
+        args.workers,
+        queue_description(settings),
+        Path(settings.storage).resolve(),
+    )
+    consumer = tasks.huey.create_consumer(
+        workers=max(1, args.workers), worker_type="thread", periodic=False, initial_delay=0.05, max_delay=0.5
+    )
     try:
         consumer.run()
     finally:

@@ -11,8 +11,9 @@ from proto.rest import ID_PATTERN
 from server.core.config import Settings, TokenSpec
 from server.storage import Storage
 
-_bearer = HTTPBearer(auto_error=False, description="an API token from IBR_TOKENS (or the dev token "
-                                                  "`ibr serve` prints)")
+_bearer = HTTPBearer(
+    auto_error=False, description="an API token from IBR_TOKENS (or the dev token `ibr serve` prints)"
+)
 
 
 def get_settings(request: Request) -> Settings:
@@ -28,15 +29,18 @@ def get_tasks(request: Request) -> Any:
     return request.app.state.tasks
 
 
-def require_token(request: Request,
-                  credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)]) -> TokenSpec:
+def require_token(
+    request: Request, credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)]
+) -> TokenSpec:
     """The caller's TokenSpec from ``Authorization: Bearer <token>``; 401 when missing or unknown."""
     settings: Settings = request.app.state.settings
     spec = settings.token(credentials.credentials if credentials else None)
     if spec is None:
-        raise HTTPException(status.HTTP_401_UNAUTHORIZED,
-                            detail="missing or unknown API token: send 'Authorization: Bearer <token>'",
-                            headers={"WWW-Authenticate": "Bearer"})
+        raise HTTPException(
+            status.HTTP_401_UNAUTHORIZED,
+            detail="missing or unknown API token: send 'Authorization: Bearer <token>'",
+            headers={"WWW-Authenticate": "Bearer"},
+        )
     return spec
 
 

@@ -17,7 +17,7 @@ import math
 import statistics
 import time
 from collections import deque
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -74,14 +74,33 @@ def _fov_y(camera: Camera) -> float:
     return float(2.0 * math.atan2(0.5 * camera.height, camera.K[1, 1]))
 
 
-def scene_info(dataset_id: str, scene: LoadedScene, width: int, height: int, fov_y: float, mode: str,
-               settings: Settings) -> SceneInfo:
+def _vec3(a: Any) -> tuple[float, float, float]:
+    x, y, z = (float(v) for v in np.asarray(a, dtype=np.float64).reshape(3))
+    return (x, y, z)
+
+
+def _quat(a: Any) -> tuple[float, float, float, float]:
+    w, x, y, z = (float(v) for v in np.asarray(a, dtype=np.float64).reshape(4))
+    return (w, x, y, z)
+
+
+def scene_info(
+    dataset_id: str, scene: LoadedScene, width: int, height: int, fov_y: float, mode: str, settings: Settings
+) -> SceneInfo:
     """The SceneInfo of a loaded package: input cameras for the minimap, a start pose, bounds."""
     cams = [im.camera for im in scene.package.images]
-    inputs = [InputCamera(index=i, name=str(im.name), position=tuple(map(float, im.camera.center)),
-                          quaternion=tuple(map(float, im.camera.quat_c2w)), fov_y=_fov_y(im.camera),
-                          width=int(im.camera.width), height=int(im.camera.height))
-              for i, im in enumerate(scene.package.images)]
+    inputs = [
+        InputCamera(
+            index=i,
+            name=str(im.name),
+            position=_vec3(im.camera.center),
+            quaternion=_quat(im.camera.quat_c2w),
+            fov_y=_fov_y(im.camera),
+            width=int(im.camera.width),
+            height=int(im.camera.height),
+        )
+        for i, im in enumerate(scene.package.images)
+    ]
     centres = np.array([c.center for c in cams]) if cams else np.zeros((1, 3))
     points = np.asarray(getattr(scene.package, "points", np.zeros((0, 3))), dtype=np.float64).reshape(-1, 3)
     points = points[np.all(np.isfinite(points), axis=1)]
@@ -92,13 +111,26 @@ def scene_info(dataset_id: str, scene: LoadedScene, width: int, height: int, fov
     n = float(np.linalg.norm(up))
     up = up / n if n > 1e-9 else np.array([0.0, -1.0, 0.0])
     start = cams[len(cams) // 2] if cams else None
-    initial = Pose(seq=0, client_time_ms=0.0,
-                   position=tuple(map(float, start.center)) if start else (0.0, 0.0, 0.0),
-                   quaternion=tuple(map(float, start.quat_c2w)) if start else (1.0, 0.0, 0.0, 0.0))
-    return SceneInfo(dataset_id=dataset_id, cameras=inputs, initial_pose=initial,
-                     bounds=Bounds(min=tuple(map(float, lo)), max=tuple(map(float, hi))),
-                     up=tuple(map(float, up)), modes=scene.modes, mode=mode, width=width, height=height,
-                     fov_y=fov_y, max_width=settings.max_width, max_height=settings.max_height)
+    initial = Pose(
+        seq=0,
+        client_time_ms=0.0,
+        position=_vec3(start.center) if start else (0.0, 0.0, 0.0),
+        quaternion=_quat(start.quat_c2w) if start else (1.0, 0.0, 0.0, 0.0),
+    )
+    return SceneInfo(
+        dataset_id=dataset_id,
+        cameras=inputs,
+        initial_pose=initial,
+        bounds=Bounds(min=_vec3(lo), max=_vec3(hi)),
+        up=_vec3(up),
+        modes=scene.modes,
+        mode=mode,
+        width=width,
+        height=height,
+        fov_y=fov_y,
+        max_width=settings.max_width,
+        max_height=settings.max_height,
+    )
 
 
 def _log_task_failure(task: asyncio.Task[None]) -> None:
@@ -109,8 +141,9 @@ def _log_task_failure(task: asyncio.Task[None]) -> None:
 class Session:
     """The protocol state of one connection."""
 
-    def __init__(self, transport: Transport, service: RenderService, dataset_id: str,
-                 settings: Settings) -> None:
+    def __init__(
+        self, transport: Transport, service: RenderService, dataset_id: str, settings: Settings
+    ) -> None:
         self.t = transport
         self.service = service
         self.dataset_id = dataset_id
@@ -147,16 +180,33 @@ class Session:
     def stats(self) -> Stats:
         now = time.monotonic()
         recent = [t for t in self._send_times if now - t <= 2.0]
-        fps = (len(recent) - 1) / (recent[-1] - recent[0]) if len(recent) > 1 and recent[-1] > recent[0] else 0.0
-        return Stats(poses_received=self.slot.received, poses_skipped=self.slot.skipped,
-                     frames_sent=self.frames_sent, errors=self.errors, fps=round(fps, 2),
-                     render_ms_median=round(statistics.median(self._render_ms), 2) if self._render_ms else 0.0,
-                     latency_ms_median=round(statistics.median(self._latency_ms), 2) if self._latency_ms else 0.0,
-                     width=self.width, height=self.height, mode=self.mode, notes=sorted(self.notes))
+        fps = (
+            (len(recent) - 1) / (recent[-1] - recent[0])
+            if len(recent) > 1 and recent[-1] > recent[0]
+            else 0.0
+        )
+        return Stats(
+            poses_received=self.slot.received,
+            poses_skipped=self.slot.skipped,
+            frames_sent=self.frames_sent,
+            errors=self.errors,
+            fps=round(fps, 2),
+            render_ms_median=round(statistics.median(self._render_ms), 2) if self._render_ms else 0.0,
+            latency_ms_median=round(statistics.median(self._latency_ms), 2) if self._latency_ms else 0.0,
+            width=self.width,
+            height=self.height,
+            mode=self.mode,
+            notes=sorted(self.notes),
+        )
 
     # ------------------------------------------------------------------------------ setup
-    def _viewport(self, width: int, height: int, fov_y: float | None,
-                  intrinsics: tuple[float, float, float, float] | None) -> str | None:
+    def _viewport(
+        self,
+        width: int,
+        height: int,
+        fov_y: float | None,
+        intrinsics: tuple[float, float, float, float] | None,
+    ) -> str | None:
         """Apply a viewport; returns an error message instead when it cannot be used."""
         s = self.settings
         if width > s.max_width or height > s.max_height:
@@ -192,12 +242,16 @@ class Session:
             try:
                 msg = self._parse(raw)
                 if not isinstance(msg, Hello):
-                    raise MessageError("hello_expected", f"the first message must be 'hello', got {msg.type!r}")
+                    raise MessageError(
+                        "hello_expected", f"the first message must be 'hello', got {msg.type!r}"
+                    )
                 if msg.protocol_version != PROTOCOL_VERSION:
                     await self.error("protocol_mismatch", f"server speaks protocol {PROTOCOL_VERSION}")
-                    await self.t.close(CloseCode.PROTOCOL_MISMATCH,
-                                       f"protocol mismatch: server speaks {SUBPROTOCOL}, hello says "
-                                       f"version {msg.protocol_version}")
+                    await self.t.close(
+                        CloseCode.PROTOCOL_MISMATCH,
+                        f"protocol mismatch: server speaks {SUBPROTOCOL}, hello says "
+                        f"version {msg.protocol_version}",
+                    )
                     return None
                 return msg
             except MessageError as e:
@@ -238,17 +292,24 @@ class Session:
         assert scene is not None
         try:
             self.mode = hello.mode if hello.mode in scene.modes else scene.modes[0]
-            self.quality = AdaptiveQuality(self.width, self.height, full_quality=hello.quality,
-                                           moving_quality=self.settings.moving_quality,
-                                           moving_scale=self.settings.moving_scale,
-                                           rest_delay_s=self.settings.rest_delay_ms / 1000.0,
-                                           enabled=hello.adaptive)
+            self.quality = AdaptiveQuality(
+                self.width,
+                self.height,
+                full_quality=hello.quality,
+                moving_quality=self.settings.moving_quality,
+                moving_scale=self.settings.moving_scale,
+                rest_delay_s=self.settings.rest_delay_ms / 1000.0,
+                enabled=hello.adaptive,
+            )
             assert self.K is not None
             fov = float(2 * math.atan2(0.5 * self.height, self.K[1, 1]))
             info = scene_info(self.dataset_id, scene, self.width, self.height, fov, self.mode, self.settings)
             await self._send_text(info.model_dump_json())
-            tasks = [asyncio.create_task(self._receive_loop()), asyncio.create_task(self._render_loop()),
-                     asyncio.create_task(self._stats_loop())]
+            tasks = [
+                asyncio.create_task(self._receive_loop()),
+                asyncio.create_task(self._render_loop()),
+                asyncio.create_task(self._stats_loop()),
+            ]
             try:
                 await self._closed.wait()
             finally:
@@ -290,7 +351,9 @@ class Session:
             assert self.scene is not None
             if msg.mode is not None:
                 if msg.mode not in self.scene.modes:
-                    await self.error("unknown_mode", f"unknown mode {msg.mode!r}; available: {self.scene.modes}")
+                    await self.error(
+                        "unknown_mode", f"unknown mode {msg.mode!r}; available: {self.scene.modes}"
+                    )
                     return
                 self.mode = msg.mode
             if msg.quality is not None:
@@ -346,13 +409,24 @@ class Session:
             await self.error("invalid_pose", str(e), seq=pose.seq)
             return False
         header = FrameHeader(
-            seq=pose.seq, client_time_ms=pose.client_time_ms, width=frame.width, height=frame.height,
-            quality=q.jpeg_quality, adaptive=q.reduced, mode=self.mode, cameras_used=frame.cameras_used,
-            timings=PassTimings(render_ms=round(frame.render_ms, 3), encode_ms=round(frame.encode_ms, 3),
-                                passes={k: round(v, 3) for k, v in frame.passes.items()},
-                                queue_ms=round((started - pending.received_s) * 1e3, 3)),
-            server_received_ms=round(pending.received_ms, 3), server_sent_ms=round(_unix_ms(), 3),
-            stats=frame.stats)
+            seq=pose.seq,
+            client_time_ms=pose.client_time_ms,
+            width=frame.width,
+            height=frame.height,
+            quality=q.jpeg_quality,
+            adaptive=q.reduced,
+            mode=self.mode,
+            cameras_used=frame.cameras_used,
+            timings=PassTimings(
+                render_ms=round(frame.render_ms, 3),
+                encode_ms=round(frame.encode_ms, 3),
+                passes={k: round(v, 3) for k, v in frame.passes.items()},
+                queue_ms=round((started - pending.received_s) * 1e3, 3),
+            ),
+            server_received_ms=round(pending.received_ms, 3),
+            server_sent_ms=round(_unix_ms(), 3),
+            stats=frame.stats,
+        )
         data = encode_frame(header, frame.jpeg)
         async with self._send_lock:
             await self.t.send_bytes(data)

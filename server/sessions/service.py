@@ -76,8 +76,9 @@ def package_nbytes(package: Any) -> int:
 
 def encode_jpeg(rgb: np.ndarray, quality: int) -> bytes:
     """(H, W, 3) uint8 RGB → JPEG bytes."""
-    ok, buf = cv2.imencode(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR),
-                           [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
+    ok, buf = cv2.imencode(
+        ".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, int(quality)]
+    )
     if not ok:
         raise RuntimeError("JPEG encoding failed")
     return buf.tobytes()
@@ -132,8 +133,13 @@ class RenderService:
         except Exception as e:
             raise DatasetUnavailable(f"dataset {dataset_id}: {self.backend} renderer failed: {e}") from e
         scene = LoadedScene(dataset_id, package, renderer, package_nbytes(package), modes)
-        log.info("dataset %s loaded in %.2f s (%.1f MB, backend %s)", dataset_id,
-                 time.perf_counter() - t0, scene.nbytes / 1e6, self.backend)
+        log.info(
+            "dataset %s loaded in %.2f s (%.1f MB, backend %s)",
+            dataset_id,
+            time.perf_counter() - t0,
+            scene.nbytes / 1e6,
+            self.backend,
+        )
         with self._lock:
             self._scenes[dataset_id] = scene
             self._evict()
@@ -172,15 +178,18 @@ class RenderService:
             return list(self._scenes)
 
     # ------------------------------------------------------------------------------ frames
-    async def render(self, scene: LoadedScene, camera: Camera, mode: str, exclude: frozenset[int],
-                     quality: int) -> RenderedFrame:
+    async def render(
+        self, scene: LoadedScene, camera: Camera, mode: str, exclude: frozenset[int], quality: int
+    ) -> RenderedFrame:
         """Render and encode one frame off the event loop; InvalidPoseError for an unusable camera."""
         loop = asyncio.get_running_loop()
-        return await loop.run_in_executor(self._render_pool, self._render_sync, scene, camera, mode,
-                                          exclude, quality)
+        return await loop.run_in_executor(
+            self._render_pool, self._render_sync, scene, camera, mode, exclude, quality
+        )
 
-    def _render_sync(self, scene: LoadedScene, camera: Camera, mode: str, exclude: frozenset[int],
-                     quality: int) -> RenderedFrame:
+    def _render_sync(
+        self, scene: LoadedScene, camera: Camera, mode: str, exclude: frozenset[int], quality: int
+    ) -> RenderedFrame:
         from server.render.engine import RenderRequest
 
         t0 = time.perf_counter()
@@ -189,12 +198,16 @@ class RenderService:
         jpeg = encode_jpeg(frame.rgb, quality)
         t2 = time.perf_counter()
         stats = dict(frame.stats or {})
-        passes = {str(k): float(v) for k, v in (stats.pop("timings_ms", None) or {}).items()
-                  if isinstance(v, (int, float)) and math.isfinite(float(v))}
+        passes = {
+            str(k): float(v)
+            for k, v in (stats.pop("timings_ms", None) or {}).items()
+            if isinstance(v, (int, float)) and math.isfinite(float(v))
+        }
         cameras_used = [int(i) for i in (stats.get("cameras_used") or [])]
         h, w = frame.rgb.shape[:2]
-        return RenderedFrame(jpeg, int(w), int(h), (t1 - t0) * 1e3, (t2 - t1) * 1e3, passes,
-                             cameras_used, _jsonable(stats))
+        return RenderedFrame(
+            jpeg, int(w), int(h), (t1 - t0) * 1e3, (t2 - t1) * 1e3, passes, cameras_used, _jsonable(stats)
+        )
 
     def close(self) -> None:
         self._render_pool.shutdown(wait=False, cancel_futures=True)
@@ -214,8 +227,11 @@ def _jsonable(stats: dict[str, Any]) -> dict[str, Any]:
         if isinstance(v, (str, int, float, bool)) or v is None:
             out[str(k)] = v
         elif isinstance(v, (list, tuple)) and len(v) <= 64:
-            out[str(k)] = [x.item() if isinstance(x, np.generic) else x for x in v
-                           if isinstance(x, (str, int, float, bool, np.generic))]
+            out[str(k)] = [
+                x.item() if isinstance(x, np.generic) else x
+                for x in v
+                if isinstance(x, (str, int, float, bool, np.generic))
+            ]
         elif isinstance(v, dict) and len(v) <= 64:
             out[str(k)] = _jsonable(v)
     return out

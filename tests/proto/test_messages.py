@@ -24,7 +24,13 @@ from proto.messages import (
 
 
 def _pose(**kw: object) -> str:
-    doc = {"type": "pose", "seq": 3, "client_time_ms": 12.5, "position": [1, 2, 3], "quaternion": [1, 0, 0, 0]}
+    doc = {
+        "type": "pose",
+        "seq": 3,
+        "client_time_ms": 12.5,
+        "position": [1, 2, 3],
+        "quaternion": [1, 0, 0, 0],
+    }
     doc.update(kw)
     return json.dumps(doc)
 
@@ -52,12 +58,21 @@ def test_pose_round_trips_and_keeps_the_convention_fields() -> None:
         (_pose(quaternion=[0, 0, 0, 0]), "invalid_message"),
         (_pose(seq=-1), "invalid_message"),
         (_pose(extra=1), "invalid_message"),
-        ('{"type": "pose", "seq": 1, "client_time_ms": 0, "position": [NaN, 0, 0], "quaternion": [1,0,0,0]}',
-         "invalid_message"),
-        ('{"type": "pose", "seq": 1, "client_time_ms": 0, "position": [Infinity, 0, 0], '
-         '"quaternion": [1,0,0,0]}', "invalid_message"),
-        ('{"type": "pose", "seq": 1, "client_time_ms": 0, "position": [1e999, 0, 0], "quaternion": [1,0,0,0]}',
-         "invalid_message"),
+        (
+            '{"type": "pose", "seq": 1, "client_time_ms": 0, "position": [NaN, 0, 0], '
+            '"quaternion": [1,0,0,0]}',
+            "invalid_message",
+        ),
+        (
+            '{"type": "pose", "seq": 1, "client_time_ms": 0, "position": [Infinity, 0, 0], '
+            '"quaternion": [1,0,0,0]}',
+            "invalid_message",
+        ),
+        (
+            '{"type": "pose", "seq": 1, "client_time_ms": 0, "position": [1e999, 0, 0], '
+            '"quaternion": [1,0,0,0]}',
+            "invalid_message",
+        ),
         ('{"type": "hello", "width": 0, "height": 10}', "invalid_message"),
         ('{"type": "hello", "width": 10, "height": 10, "fov_y": 4}', "invalid_message"),
     ],
@@ -76,18 +91,27 @@ def test_hello_and_set_viewport_parse() -> None:
 
 
 def _header(seq: int = 7) -> FrameHeader:
-    return FrameHeader(seq=seq, client_time_ms=1.0, width=4, height=2, quality=80, adaptive=False,
-                       mode="ours", cameras_used=[0, 2],
-                       timings=PassTimings(render_ms=1, encode_ms=2, queue_ms=0, passes={"warp": 0.5}),
-                       server_received_ms=10, server_sent_ms=11)
+    return FrameHeader(
+        seq=seq,
+        client_time_ms=1.0,
+        width=4,
+        height=2,
+        quality=80,
+        adaptive=False,
+        mode="ours",
+        cameras_used=[0, 2],
+        timings=PassTimings(render_ms=1, encode_ms=2, queue_ms=0, passes={"warp": 0.5}),
+        server_received_ms=10,
+        server_sent_ms=11,
+    )
 
 
 def test_frame_is_length_prefixed_json_then_jpeg() -> None:
     jpeg = b"\xff\xd8fake-jpeg\xff\xd9"
     data = encode_frame(_header(), jpeg)
     (n,) = struct.unpack_from("<I", data)
-    assert json.loads(data[4:4 + n])["type"] == "frame"
-    assert data[4 + n:] == jpeg
+    assert json.loads(data[4 : 4 + n])["type"] == "frame"
+    assert data[4 + n :] == jpeg
     header, body = decode_frame(data)
     assert header == _header() and body == jpeg
 

@@ -19,7 +19,9 @@ def test_schema_lists_every_message_and_the_frame_layout() -> None:
     assert {m.__name__ for m in ALL_MESSAGES} <= set(doc["$defs"])
     assert doc["subprotocol"] == "ibr-v1" and doc["close_codes"]["PROTOCOL_MISMATCH"] == 1002
     assert "uint32 little-endian" in doc["binary_frame"]["layout"]
-    tags = {d["properties"]["type"]["const"] for d in doc["$defs"].values() if "type" in d.get("properties", {})}
+    tags = {
+        d["properties"]["type"]["const"] for d in doc["$defs"].values() if "type" in d.get("properties", {})
+    }
     assert {"hello", "pose", "scene_info", "frame", "error", "stats"} <= tags
 
 

@@ -24,17 +24,34 @@ def publish_synthetic_dataset(storage: Storage, width: int = 160, height: int = 
     did = new_id()
     build = storage.root / "jobs" / did / "build"
     build.mkdir(parents=True)
-    write_package(build, make_package(width=width, height=height), {"format_version": 1, "images": [],
-                                                                    "timings": {}})
-    storage.publish_dataset(did, build, {"id": did, "job_id": did, "photoset_id": did, "name": "synthetic",
-                                         "created_ms": now_ms(), "n_images": 5, "timings": {}})
+    write_package(
+        build, make_package(width=width, height=height), {"format_version": 1, "images": [], "timings": {}}
+    )
+    storage.publish_dataset(
+        did,
+        build,
+        {
+            "id": did,
+            "job_id": did,
+            "photoset_id": did,
+            "name": "synthetic",
+            "created_ms": now_ms(),
+            "n_images": 5,
+            "timings": {},
+        },
+    )
     return did
 
 
 @pytest.fixture
 def settings(tmp_path: Path) -> Settings:
-    return Settings(storage=tmp_path / "storage", tokens=TOKEN, render_backend="reference",
-                    web_dir=tmp_path / "no-web", stats_interval_s=0.5)
+    return Settings(
+        storage=tmp_path / "storage",
+        tokens=TOKEN,
+        render_backend="reference",
+        web_dir=tmp_path / "no-web",
+        stats_interval_s=0.5,
+    )
 
 
 @pytest.fixture

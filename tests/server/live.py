@@ -59,24 +59,40 @@ class Server:
     log: Path
 
     def client(self, timeout: float = 60.0) -> httpx.Client:
-        return httpx.Client(base_url=self.url, headers={"Authorization": f"Bearer {self.token}"},
-                            timeout=timeout)
+        return httpx.Client(
+            base_url=self.url, headers={"Authorization": f"Bearer {self.token}"}, timeout=timeout
+        )
 
     def ws_url(self, dataset_id: str) -> str:
         return f"ws://127.0.0.1:{self.port}/v1/datasets/{dataset_id}/session?token={self.token}"
 
 
 @contextlib.contextmanager
-def serve(storage: Path, token: str, *args: str, env: dict[str, str] | None = None,
-          log_dir: Path | None = None) -> Iterator[Server]:
+def serve(
+    storage: Path, token: str, *args: str, env: dict[str, str] | None = None, log_dir: Path | None = None
+) -> Iterator[Server]:
     """`ibr serve` on a free port (uvicorn, real sockets), stopped afterwards."""
     port = free_port()
     log = (log_dir or storage.parent) / f"serve-{port}.log"
     full_env = dict(os.environ, IBR_TOKENS=token, **(env or {}))
     with open(log, "wb") as out:
-        proc = subprocess.Popen([sys.executable, "-m", "proto.cli", "serve", "--port", str(port),
-                                 "--storage", str(storage), *args], cwd=REPO_ROOT, env=full_env,
-                                stdout=out, stderr=subprocess.STDOUT)
+        proc = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "proto.cli",
+                "serve",
+                "--port",
+                str(port),
+                "--storage",
+                str(storage),
+                *args,
+            ],
+            cwd=REPO_ROOT,
+            env=full_env,
+            stdout=out,
+            stderr=subprocess.STDOUT,
+        )
     try:
         wait_for_port(port, 60, proc)
         yield Server(f"http://127.0.0.1:{port}", port, token, proc, log)
@@ -88,15 +104,22 @@ def synth_scene(out: Path, preset: str = "tiny") -> Path:
     """`ibr synth PRESET OUT` (cached at OUT)."""
     if not (out / "cameras.json").is_file():
         shutil.rmtree(out, ignore_errors=True)
-        subprocess.run([sys.executable, "-m", "proto.cli", "synth", preset, str(out)], cwd=REPO_ROOT,
-                       check=True, capture_output=True, timeout=300)
+        subprocess.run(
+            [sys.executable, "-m", "proto.cli", "synth", preset, str(out)],
+            cwd=REPO_ROOT,
+            check=True,
+            capture_output=True,
+            timeout=300,
+        )
     return out
 
 
 def upload_scene(client: httpx.Client, scene: Path, name: str = "tiny") -> dict[str, Any]:
     """POST the scene's photos + cameras.json as one multipart upload; returns the photoset."""
-    files = [("files", (Path(p).name, Path(p).read_bytes(), "image/jpeg"))
-             for p in sorted(glob.glob(str(scene / "images" / "*.jpg")))]
+    files = [
+        ("files", (Path(p).name, Path(p).read_bytes(), "image/jpeg"))
+        for p in sorted(glob.glob(str(scene / "images" / "*.jpg")))
+    ]
     files.append(("files", ("cameras.json", (scene / "cameras.json").read_bytes(), "application/json")))
     r = client.post("/v1/photosets", files=files, data={"name": name})
     r.raise_for_status()
@@ -124,8 +147,22 @@ def redis_server(tmp: Path) -> tuple[subprocess.Popen[Any], int]:
     """A throwaway redis-server on a free loopback port (no persistence)."""
     binary = shutil.which("redis-server") or "/usr/bin/redis-server"
     port = free_port()
-    proc = subprocess.Popen([binary, "--port", str(port), "--bind", "127.0.0.1", "--save", "",
-                             "--appendonly", "no", "--dir", str(tmp)],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen(
+        [
+            binary,
+            "--port",
+            str(port),
+            "--bind",
+            "127.0.0.1",
+            "--save",
+            "",
+            "--appendonly",
+            "no",
+            "--dir",
+            str(tmp),
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     wait_for_port(port, 20, proc)
     return proc, port

@@ -89,13 +89,20 @@ def _path_poses(info: SceneInfo, n: int, seq0: int) -> list[Pose]:
     """n poses from the first to the last input camera, looking like the start pose."""
     a = np.array(info.cameras[0].position)
     b = np.array(info.cameras[-1].position)
-    return [Pose(seq=seq0 + i, client_time_ms=time.time() * 1000.0,
-                 position=tuple(map(float, a + (b - a) * i / max(n - 1, 1))),
-                 quaternion=info.initial_pose.quaternion) for i in range(n)]
+    return [
+        Pose(
+            seq=seq0 + i,
+            client_time_ms=time.time() * 1000.0,
+            position=tuple(map(float, a + (b - a) * i / max(n - 1, 1))),
+            quaternion=info.initial_pose.quaternion,
+        )
+        for i in range(n)
+    ]
 
 
-async def _open(server: Server, dataset_id: str, width: int = 256, height: int = 192,
-                adaptive: bool = False) -> tuple[Any, SceneInfo]:
+async def _open(
+    server: Server, dataset_id: str, width: int = 256, height: int = 192, adaptive: bool = False
+) -> tuple[Any, SceneInfo]:
     ws = await websockets.connect(server.ws_url(dataset_id), subprotocols=[SUBPROTOCOL], max_size=2**24)
     await ws.send(Hello(width=width, height=height, adaptive=adaptive).model_dump_json())
     info = parse_server_message(await ws.recv())
@@ -103,7 +110,9 @@ async def _open(server: Server, dataset_id: str, width: int = 256, height: int =
     return ws, info
 
 
-async def _frames_until(ws: Any, last_seq: int, timeout: float) -> tuple[list[tuple[FrameHeader, bytes]], list[Any]]:
+async def _frames_until(
+    ws: Any, last_seq: int, timeout: float
+) -> tuple[list[tuple[FrameHeader, bytes]], list[Any]]:
     frames: list[tuple[FrameHeader, bytes]] = []
     texts: list[Any] = []
     deadline = time.monotonic() + timeout
@@ -132,10 +141,12 @@ def test_session_streams_frames_that_follow_the_pose(built: tuple[Server, str, l
         ws, info = await _open(server, dataset_id)
         assert len(info.cameras) == 6 and "ours" in info.modes
         poses = _path_poses(info, 100, 1)
+
         async def send() -> None:
             for p in poses:
                 await ws.send(p.model_dump_json())
                 await asyncio.sleep(0.02)
+
         sender = asyncio.create_task(send())
         frames, _ = await _frames_until(ws, 100, timeout=300)
         await sender
@@ -161,7 +172,8 @@ def test_session_streams_frames_that_follow_the_pose(built: tuple[Server, str, l
 
 
 def test_burst_of_poses_answers_the_newest_and_skips_the_rest(
-        built: tuple[Server, str, list[dict[str, Any]]]) -> None:
+    built: tuple[Server, str, list[dict[str, Any]]],
+) -> None:
     server, _, events = built
     dataset_id = events[-1]["dataset_id"]
 
@@ -188,7 +200,8 @@ def test_burst_of_poses_answers_the_newest_and_skips_the_rest(
 
 
 def test_bad_session_input_gets_errors_and_other_sessions_keep_streaming(
-        built: tuple[Server, str, list[dict[str, Any]]]) -> None:
+    built: tuple[Server, str, list[dict[str, Any]]],
+) -> None:
     server, _, events = built
     dataset_id = events[-1]["dataset_id"]
 
@@ -196,12 +209,19 @@ def test_bad_session_input_gets_errors_and_other_sessions_keep_streaming(
         good, info = await _open(server, dataset_id, 128, 96)
         bad, _ = await _open(server, dataset_id, 128, 96)
         p = info.initial_pose
-        nan_pose = ('{"type": "pose", "seq": 1, "client_time_ms": 0, "position": [NaN, 0, 0], '
-                    '"quaternion": [1, 0, 0, 0]}')
-        garbage = ["{not json", '{"type": "teleport"}', nan_pose, "[1, 2]",
-                   '{"type": "set_viewport", "width": 100000, "height": 100000}',
-                   '{"type": "pose", "seq": 2, "client_time_ms": 0, "position": [0, 0, 0], '
-                   '"quaternion": [0, 0, 0, 0]}']
+        nan_pose = (
+            '{"type": "pose", "seq": 1, "client_time_ms": 0, "position": [NaN, 0, 0], '
+            '"quaternion": [1, 0, 0, 0]}'
+        )
+        garbage = [
+            "{not json",
+            '{"type": "teleport"}',
+            nan_pose,
+            "[1, 2]",
+            '{"type": "set_viewport", "width": 100000, "height": 100000}',
+            '{"type": "pose", "seq": 2, "client_time_ms": 0, "position": [0, 0, 0], '
+            '"quaternion": [0, 0, 0, 0]}',
+        ]
         for g in garbage:
             await bad.send(g)
         codes = []
@@ -211,15 +231,26 @@ def test_bad_session_input_gets_errors_and_other_sessions_keep_streaming(
                 doc = json.loads(m)
                 if doc["type"] == "error":
                     codes.append(doc["code"])
-        assert codes == ["invalid_json", "unknown_type", "invalid_message", "invalid_message",
-                         "invalid_viewport", "invalid_message"]
+        assert codes == [
+            "invalid_json",
+            "unknown_type",
+            "invalid_message",
+            "invalid_message",
+            "invalid_viewport",
+            "invalid_message",
+        ]
         for i in range(3):
-            await good.send(Pose(seq=i + 1, client_time_ms=0, position=p.position,
-                                 quaternion=p.quaternion).model_dump_json())
+            await good.send(
+                Pose(
+                    seq=i + 1, client_time_ms=0, position=p.position, quaternion=p.quaternion
+                ).model_dump_json()
+            )
             frames, _ = await _frames_until(good, i + 1, timeout=60)
             assert frames[-1][0].seq == i + 1
         # the bad session still works too once it sends a valid pose
-        await bad.send(Pose(seq=7, client_time_ms=0, position=p.position, quaternion=p.quaternion).model_dump_json())
+        await bad.send(
+            Pose(seq=7, client_time_ms=0, position=p.position, quaternion=p.quaternion).model_dump_json()
+        )
         frames, _ = await _frames_until(bad, 7, timeout=60)
         assert frames[-1][0].seq == 7
         await good.close()
@@ -229,7 +260,8 @@ def test_bad_session_input_gets_errors_and_other_sessions_keep_streaming(
 
 
 def test_wrong_protocol_version_and_missing_token_close_with_codes(
-        built: tuple[Server, str, list[dict[str, Any]]]) -> None:
+    built: tuple[Server, str, list[dict[str, Any]]],
+) -> None:
     server, _, events = built
     dataset_id = events[-1]["dataset_id"]
 
@@ -254,17 +286,25 @@ def test_camera_path_renders_to_mp4(built: tuple[Server, str, list[dict[str, Any
     with server.client() as c:
         info = c.get(f"/v1/datasets/{dataset_id}").json()
         assert info["id"] == dataset_id
-        cams = json.loads((server.log.parent / "storage" / "datasets" / dataset_id / "manifest.json")
-                          .read_text())["images"]
+        cams = json.loads(
+            (server.log.parent / "storage" / "datasets" / dataset_id / "manifest.json").read_text()
+        )["images"]
         assert cams
         from proto.cameras import Camera
 
         c0 = Camera.from_dict(cams[0])
-        frames = [{"position": (c0.center + [0.1 * i, 0, 0]).tolist(), "quaternion": c0.quat_c2w.tolist()}
-                  for i in range(5)]
-        r = c.post(f"/v1/datasets/{dataset_id}/renders",
-                   json={"path": {"format": "ibr-camera-path", "version": 1, "fps": 10, "frames": frames},
-                         "width": 128, "height": 96})
+        frames = [
+            {"position": (c0.center + [0.1 * i, 0, 0]).tolist(), "quaternion": c0.quat_c2w.tolist()}
+            for i in range(5)
+        ]
+        r = c.post(
+            f"/v1/datasets/{dataset_id}/renders",
+            json={
+                "path": {"format": "ibr-camera-path", "version": 1, "fps": 10, "frames": frames},
+                "width": 128,
+                "height": 96,
+            },
+        )
         assert r.status_code == 202, r.text
         final = follow_events(c, r.json()["id"], timeout=300)[-1]
         assert final["state"] == "succeeded", final

@@ -36,8 +36,13 @@ def redis_url(tmp_path: Path):  # type: ignore[no-untyped-def]
 def test_killed_worker_mid_job_still_publishes_one_whole_dataset(tmp_path: Path, redis_url: str) -> None:
     scene = synth_scene(tmp_path / "tiny")
     storage = tmp_path / "storage"
-    env = {"IBR_QUEUE_URL": redis_url, "IBR_JOB_LEASE_S": "8", "IBR_REAPER_INTERVAL_S": "1",
-           "IBR_PART_CLAIM_S": "8", "IBR_RENDER_BACKEND": "reference"}
+    env = {
+        "IBR_QUEUE_URL": redis_url,
+        "IBR_JOB_LEASE_S": "8",
+        "IBR_REAPER_INTERVAL_S": "1",
+        "IBR_PART_CLAIM_S": "8",
+        "IBR_RENDER_BACKEND": "reference",
+    }
     full_env = dict(os.environ, **env)
     workers: list[subprocess.Popen[bytes]] = []
     logs = []
@@ -45,9 +50,24 @@ def test_killed_worker_mid_job_still_publishes_one_whole_dataset(tmp_path: Path,
         for i in range(2):
             log = open(tmp_path / f"worker{i}.log", "wb")  # noqa: SIM115
             logs.append(log)
-            workers.append(subprocess.Popen([sys.executable, "-m", "proto.cli", "worker", "--storage", str(storage),
-                                             "--workers", "2"], cwd=REPO_ROOT, env=full_env, stdout=log,
-                                            stderr=subprocess.STDOUT))
+            workers.append(
+                subprocess.Popen(
+                    [
+                        sys.executable,
+                        "-m",
+                        "proto.cli",
+                        "worker",
+                        "--storage",
+                        str(storage),
+                        "--workers",
+                        "2",
+                    ],
+                    cwd=REPO_ROOT,
+                    env=full_env,
+                    stdout=log,
+                    stderr=subprocess.STDOUT,
+                )
+            )
         try:
             with server.client() as c:
                 pset = upload_scene(c, scene)
@@ -74,7 +94,9 @@ def test_killed_worker_mid_job_still_publishes_one_whole_dataset(tmp_path: Path,
                 assert final["state"] == "succeeded", (final["error"], final["log_tail"])
                 # the coordinator died: another worker took the job over after its lease went stale
                 assert final["attempts"] >= 2
-                assert any("stopped renewing its lease" in line for line in final["log_tail"]), final["log_tail"]
+                assert any("stopped renewing its lease" in line for line in final["log_tail"]), final[
+                    "log_tail"
+                ]
                 assert any("resuming from cached stages" in line for line in final["log_tail"])
                 listed = c.get("/v1/datasets").json()
                 assert [d["id"] for d in listed] == [final["dataset_id"]]

@@ -22,9 +22,16 @@ def tasks(tmp_path: Path) -> Tasks:
 
 
 def _running(tasks: Tasks, expires_in_s: float, attempts: int = 1, **extra: object) -> str:
-    rec = new_job_record("build", photoset_id="0" * 16, options={}, state="running", attempts=attempts,
-                         lease={"owner": "host:1:1", "expires_ms": now_ms() + expires_in_s * 1000},
-                         started_ms=now_ms(), **extra)
+    rec = new_job_record(
+        "build",
+        photoset_id="0" * 16,
+        options={},
+        state="running",
+        attempts=attempts,
+        lease={"owner": "host:1:1", "expires_ms": now_ms() + expires_in_s * 1000},
+        started_ms=now_ms(),
+        **extra,
+    )
     tasks.runner.storage.create_job(rec)
     return str(rec["id"])
 
@@ -53,8 +60,9 @@ def test_dead_worker_with_no_attempts_left_fails_with_its_log(tasks: Tasks) -> N
 
 
 def test_job_past_its_timeout_fails(tmp_path: Path) -> None:
-    t = make_tasks(Settings(storage=tmp_path / "st", job_timeout_s=0.001))
+    t = make_tasks(Settings(storage=tmp_path / "st", job_timeout_s=5))
     jid = _running(t, expires_in_s=60)
+    t.runner.storage.update_job(jid, lambda r: r.update(started_ms=now_ms() - 6000))
     t.runner.reap_stale_jobs()
     assert "timed out" in t.runner.storage.get_job(jid)["error"]
 

@@ -26,13 +26,17 @@ THUMBNAIL_NAME = "thumbnail.jpg"
 
 def dataset_view(meta: dict[str, Any]) -> Dataset:
     did = meta["id"]
-    return Dataset(id=did, name=str(meta.get("name") or did), job_id=meta.get("job_id", did),
-                   photoset_id=meta.get("photoset_id", ""), created_ms=float(meta.get("created_ms", 0)),
-                   n_images=int(meta.get("n_images", 0)),
-                   timings={k: float(v) for k, v in (meta.get("timings") or {}).items()
-                            if isinstance(v, (int, float))},
-                   thumbnail_url=f"/v1/datasets/{did}/thumbnail",
-                   session_url=f"/v1/datasets/{did}/session")
+    return Dataset(
+        id=did,
+        name=str(meta.get("name") or did),
+        job_id=meta.get("job_id", did),
+        photoset_id=meta.get("photoset_id", ""),
+        created_ms=float(meta.get("created_ms", 0)),
+        n_images=int(meta.get("n_images", 0)),
+        timings={k: float(v) for k, v in (meta.get("timings") or {}).items() if isinstance(v, (int, float))},
+        thumbnail_url=f"/v1/datasets/{did}/thumbnail",
+        session_url=f"/v1/datasets/{did}/session",
+    )
 
 
 def _meta(storage: Storage, did: str) -> dict[str, Any]:
@@ -42,7 +46,7 @@ def _meta(storage: Storage, did: str) -> dict[str, Any]:
         raise HTTPException(404, detail=str(e)) from e
 
 
-_404 = {404: {"description": "no such dataset"}}
+_404: dict[int | str, dict[str, Any]] = {404: {"description": "no such dataset"}}
 
 
 @router.get("", operation_id="list_datasets", response_model=list[Dataset])
@@ -94,7 +98,7 @@ def zip_stream(root: Path) -> Iterator[bytes]:
     """The folder as a zip (stored, not compressed: the package files are compressed already),
     produced chunk by chunk without a temporary file."""
     sink = _Sink()
-    with zipfile.ZipFile(sink, "w", compression=zipfile.ZIP_STORED, allowZip64=True) as zf:  # type: ignore[arg-type]
+    with zipfile.ZipFile(sink, "w", compression=zipfile.ZIP_STORED, allowZip64=True) as zf:  # type: ignore[call-overload]
         for p in sorted(root.rglob("*")):
             if not p.is_file() or any(part.startswith(".") for part in p.relative_to(root).parts):
                 continue
@@ -106,22 +110,37 @@ def zip_stream(root: Path) -> Iterator[bytes]:
     yield sink.drain()
 
 
-@router.get("/{dataset_id}/package", operation_id="get_dataset_package",
-            responses={200: {"content": {"application/zip": {}},
-                             "description": "the packaged warp dataset folder as a zip stream "
-                                            "(manifest.json, package files, dataset.json, thumbnail)"},
-                       **_404})
+@router.get(
+    "/{dataset_id}/package",
+    operation_id="get_dataset_package",
+    responses={
+        200: {
+            "content": {"application/zip": {}},
+            "description": "the packaged warp dataset folder as a zip stream "
+            "(manifest.json, package files, dataset.json, thumbnail)",
+        },
+        **_404,
+    },
+)
 def get_dataset_package(dataset_id: DatasetId, storage: StorageDep, _: TokenDep) -> StreamingResponse:
     """Download the dataset as a zip (streamed; `ibr inspect` reads the unpacked folder)."""
     _meta(storage, dataset_id)
     root = storage.dataset_dir(dataset_id)
-    return StreamingResponse(zip_stream(root), media_type="application/zip",
-                             headers={"Content-Disposition": f'attachment; filename="{dataset_id}.zip"'})
+    return StreamingResponse(
+        zip_stream(root),
+        media_type="application/zip",
+        headers={"Content-Disposition": f'attachment; filename="{dataset_id}.zip"'},
+    )
 
 
-@router.get("/{dataset_id}/thumbnail", operation_id="get_dataset_thumbnail",
-            responses={200: {"content": {"image/jpeg": {}}, "description": "a small JPEG of the first photo"},
-                       **_404})
+@router.get(
+    "/{dataset_id}/thumbnail",
+    operation_id="get_dataset_thumbnail",
+    responses={
+        200: {"content": {"image/jpeg": {}}, "description": "a small JPEG of the first photo"},
+        **_404,
+    },
+)
 def get_dataset_thumbnail(dataset_id: DatasetId, storage: StorageDep, _: TokenDep) -> FileResponse:
     _meta(storage, dataset_id)
     path = storage.dataset_dir(dataset_id) / THUMBNAIL_NAME
@@ -130,10 +149,16 @@ def get_dataset_thumbnail(dataset_id: DatasetId, storage: StorageDep, _: TokenDe
     return FileResponse(path, media_type="image/jpeg")
 
 
-@router.post("/{dataset_id}/renders", operation_id="create_render", status_code=status.HTTP_202_ACCEPTED,
-             response_model=Job, responses={**_404, 422: {"description": "invalid camera path"}})
-def create_render(dataset_id: DatasetId, body: RenderCreate, storage: StorageDep, tasks: TasksDep,
-                  _: TokenDep) -> Job:
+@router.post(
+    "/{dataset_id}/renders",
+    operation_id="create_render",
+    status_code=status.HTTP_202_ACCEPTED,
+    response_model=Job,
+    responses={**_404, 422: {"description": "invalid camera path"}},
+)
+def create_render(
+    dataset_id: DatasetId, body: RenderCreate, storage: StorageDep, tasks: TasksDep, _: TokenDep
+) -> Job:
     """Render a camera path to MP4 as a job; when it succeeds, GET /v1/jobs/{id}/video."""
     _meta(storage, dataset_id)
     from server.render_jobs import RenderPathError, validate_render_request

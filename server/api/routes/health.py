@@ -21,8 +21,12 @@ def healthz() -> Health:
     return Health(status="ok")
 
 
-@router.get("/readyz", operation_id="readyz", response_model=Ready,
-            responses={503: {"model": Ready, "description": "a dependency is not ready"}})
+@router.get(
+    "/readyz",
+    operation_id="readyz",
+    response_model=Ready,
+    responses={503: {"model": Ready, "description": "a dependency is not ready"}},
+)
 def readyz(request: Request, settings: SettingsDep, storage: StorageDep, _: TokenDep) -> JSONResponse:
     """Storage root writable and the queue reachable."""
     checks: dict[str, str] = {}
@@ -39,6 +43,10 @@ def readyz(request: Request, settings: SettingsDep, storage: StorageDep, _: Toke
     except Exception as e:  # any backend error means "not ready", with its message
         checks["queue"] = f"unreachable: {type(e).__name__}: {e}"
     ok = all(v == "ok" for v in checks.values())
-    body = Ready(status="ready" if ok else "not_ready", storage=str(storage.root),
-                 queue=queue_description(settings), checks=checks)
+    body = Ready(
+        status="ready" if ok else "not_ready",
+        storage=str(storage.root),
+        queue=queue_description(settings),
+        checks=checks,
+    )
     return JSONResponse(body.model_dump(), status_code=200 if ok else 503)

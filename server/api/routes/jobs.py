@@ -27,10 +27,12 @@ EVENT_KEEPALIVE_S = 15.0
 def job_view(storage: Storage, rec: dict[str, Any]) -> Job:
     """The public form of a job record (log tail read live from the build log)."""
     fields = {k: rec.get(k) for k in Job.model_fields if k != "log_tail"}
-    fields["timings"] = {k: float(v) for k, v in (rec.get("timings") or {}).items()
-                         if isinstance(v, (int, float))}
+    fields["timings"] = {
+        k: float(v) for k, v in (rec.get("timings") or {}).items() if isinstance(v, (int, float))
+    }
     fields["attempts"] = int(rec.get("attempts") or 0)
-    return Job(log_tail=log_tail(storage, rec), **fields)
+    fields["log_tail"] = log_tail(storage, rec)
+    return Job.model_validate(fields)
 
 
 def _get(storage: Storage, job_id: str) -> dict[str, Any]:
@@ -40,9 +42,13 @@ def _get(storage: Storage, job_id: str) -> dict[str, Any]:
         raise HTTPException(404, detail=str(e)) from e
 
 
-@router.post("", operation_id="create_job", status_code=status.HTTP_202_ACCEPTED, response_model=Job,
-             responses={404: {"description": "no such photoset"},
-                        422: {"description": "invalid options"}})
+@router.post(
+    "",
+    operation_id="create_job",
+    status_code=status.HTTP_202_ACCEPTED,
+    response_model=Job,
+    responses={404: {"description": "no such photoset"}, 422: {"description": "invalid options"}},
+)
 def create_job(body: JobCreate, storage: StorageDep, tasks: TasksDep, _: TokenDep) -> Job:
     """Queue a build of the photoset; follow it with GET /v1/jobs/{id} or /events."""
     try:
@@ -66,18 +72,26 @@ def list_jobs(storage: StorageDep, _: TokenDep) -> list[Job]:
     return [job_view(storage, r) for r in sorted(storage.list_jobs(), key=lambda r: r.get("created_ms", 0))]
 
 
-@router.get("/{job_id}", operation_id="get_job", response_model=Job,
-            responses={404: {"description": "no such job"}})
+@router.get(
+    "/{job_id}", operation_id="get_job", response_model=Job, responses={404: {"description": "no such job"}}
+)
 def get_job(job_id: JobId, storage: StorageDep, _: TokenDep) -> Job:
     """State (queued|running|succeeded|failed), stage, progress 0–1, timings, log tail, error."""
     return job_view(storage, _get(storage, job_id))
 
 
-@router.get("/{job_id}/events", operation_id="job_events",
-            responses={200: {"content": {"text/event-stream": {}},
-                             "description": "`event: progress` with a Job as data on every change; "
-                                            "`event: end` with the final Job, then the stream closes"},
-                       404: {"description": "no such job"}})
+@router.get(
+    "/{job_id}/events",
+    operation_id="job_events",
+    responses={
+        200: {
+            "content": {"text/event-stream": {}},
+            "description": "`event: progress` with a Job as data on every change; "
+            "`event: end` with the final Job, then the stream closes",
+        },
+        404: {"description": "no such job"},
+    },
+)
 async def job_events(job_id: JobId, request: Request, storage: StorageDep, _: TokenDep) -> StreamingResponse:
     """Server-sent events of the job's progress until it succeeds or fails."""
     _get(storage, job_id)
@@ -91,7 +105,7 @@ async def job_events(job_id: JobId, request: Request, storage: StorageDep, _: To
             try:
                 rec = await asyncio.to_thread(storage.get_job, job_id)
             except NotFoundError:
-                yield "event: error\ndata: {\"detail\": \"job deleted\"}\n\n"
+                yield 'event: error\ndata: {"detail": "job deleted"}\n\n'
                 return
             except ValueError:
                 await asyncio.sleep(EVENT_POLL_S)  # a record being replaced: read it again
@@ -111,14 +125,22 @@ async def job_events(job_id: JobId, request: Request, storage: StorageDep, _: To
             await asyncio.sleep(EVENT_POLL_S)
             idle += EVENT_POLL_S
 
-    return StreamingResponse(stream(), media_type="text/event-stream",
-                             headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"})
+    return StreamingResponse(
+        stream(),
+        media_type="text/event-stream",
+        headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"},
+    )
 
 
-@router.get("/{job_id}/video", operation_id="get_job_video",
-            responses={200: {"content": {"video/mp4": {}}, "description": "the rendered MP4"},
-                       404: {"description": "no such job or no video (yet)"},
-                       409: {"description": "the job has not succeeded"}})
+@router.get(
+    "/{job_id}/video",
+    operation_id="get_job_video",
+    responses={
+        200: {"content": {"video/mp4": {}}, "description": "the rendered MP4"},
+        404: {"description": "no such job or no video (yet)"},
+        409: {"description": "the job has not succeeded"},
+    },
+)
 def get_job_video(job_id: JobId, storage: StorageDep, _: TokenDep) -> FileResponse:
     """The MP4 of a succeeded render job (POST /v1/datasets/{id}/renders)."""
     rec = _get(storage, job_id)

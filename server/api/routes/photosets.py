@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+from typing import Any
 
 from fastapi import APIRouter, HTTPException, Request, Response, status
 from starlette.datastructures import UploadFile
@@ -25,9 +26,12 @@ _UPLOAD_BODY = {
                     "type": "object",
                     "required": ["files"],
                     "properties": {
-                        "files": {"type": "array", "items": {"type": "string", "format": "binary"},
-                                  "description": "JPEG/PNG photos, or one zip of them; optionally a "
-                                                 "cameras.json with known cameras"},
+                        "files": {
+                            "type": "array",
+                            "items": {"type": "string", "format": "binary"},
+                            "description": "JPEG/PNG photos, or one zip of them; optionally a "
+                            "cameras.json with known cameras",
+                        },
                         "name": {"type": "string", "maxLength": 200},
                     },
                 }
@@ -36,16 +40,25 @@ _UPLOAD_BODY = {
     }
 }
 
-_ERRORS = {400: {"description": "unsafe zip entry, bad file name"},
-           413: {"description": "over the size or file-count limit"},
-           415: {"description": "a file is not a JPEG/PNG image (or not a valid zip)"},
-           422: {"description": "no photos"}}
+_ERRORS: dict[int | str, dict[str, Any]] = {
+    400: {"description": "unsafe zip entry, bad file name"},
+    413: {"description": "over the size or file-count limit"},
+    415: {"description": "a file is not a JPEG/PNG image (or not a valid zip)"},
+    422: {"description": "no photos"},
+}
 
 
-@router.post("", operation_id="create_photoset", status_code=status.HTTP_201_CREATED,
-             response_model=Photoset, openapi_extra=_UPLOAD_BODY, responses=_ERRORS)
-async def create_photoset(request: Request, settings: SettingsDep, storage: StorageDep,
-                          token: TokenDep) -> Photoset:
+@router.post(
+    "",
+    operation_id="create_photoset",
+    status_code=status.HTTP_201_CREATED,
+    response_model=Photoset,
+    openapi_extra=_UPLOAD_BODY,
+    responses=_ERRORS,
+)
+async def create_photoset(
+    request: Request, settings: SettingsDep, storage: StorageDep, token: TokenDep
+) -> Photoset:
     """Upload photos. The body is streamed to disk in chunks; on any refusal nothing is stored."""
     limit = settings.upload_limit(token)
     declared = request.headers.get("content-length")
@@ -55,8 +68,9 @@ async def create_photoset(request: Request, settings: SettingsDep, storage: Stor
     writer = PhotosetWriter(storage, limit, settings.max_upload_files, settings.max_zip_entries)
     try:
         try:
-            form = await request.form(max_files=settings.max_upload_files + 1, max_fields=20,
-                                      max_part_size=1024 * 1024)
+            form = await request.form(
+                max_files=settings.max_upload_files + 1, max_fields=20, max_part_size=1024 * 1024
+            )
         except UploadError:
             raise
         except Exception as e:  # malformed multipart: the parser's message says where
@@ -102,8 +116,12 @@ def list_photosets(storage: StorageDep, _: TokenDep) -> list[Photoset]:
     return sorted(out, key=lambda p: p.created_ms)
 
 
-@router.get("/{photoset_id}", operation_id="get_photoset", response_model=Photoset,
-            responses={404: {"description": "no such photoset"}})
+@router.get(
+    "/{photoset_id}",
+    operation_id="get_photoset",
+    response_model=Photoset,
+    responses={404: {"description": "no such photoset"}},
+)
 def get_photoset(photoset_id: PhotosetId, storage: StorageDep, _: TokenDep) -> Photoset:
     try:
         return Photoset.model_validate(storage.get_photoset(photoset_id))
@@ -111,8 +129,12 @@ def get_photoset(photoset_id: PhotosetId, storage: StorageDep, _: TokenDep) -> P
         raise HTTPException(404, detail=str(e)) from e
 
 
-@router.delete("/{photoset_id}", operation_id="delete_photoset", status_code=204,
-               responses={404: {"description": "no such photoset"}})
+@router.delete(
+    "/{photoset_id}",
+    operation_id="delete_photoset",
+    status_code=204,
+    responses={404: {"description": "no such photoset"}},
+)
 def delete_photoset(photoset_id: PhotosetId, storage: StorageDep, _: TokenDep) -> Response:
     """Delete the photos (datasets built from them stay)."""
     try:

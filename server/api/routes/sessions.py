@@ -67,15 +67,17 @@ async def render_session(ws: WebSocket, dataset_id: str) -> None:
     token_value = ws.query_params.get("token")
     for p in offered:
         if p.startswith(TOKEN_SUBPROTOCOL_PREFIX):
-            token_value = token_value or p[len(TOKEN_SUBPROTOCOL_PREFIX):]
+            token_value = token_value or p[len(TOKEN_SUBPROTOCOL_PREFIX) :]
     versions = [p for p in offered if p.startswith("ibr-v")]
     transport = StarletteTransport(ws)
     if SUBPROTOCOL not in offered:
         # Accept with the client's own version so that browsers can read the close reason.
         await ws.accept(subprotocol=versions[0] if versions else None)
         got = ", ".join(versions) or "none"
-        await transport.close(CloseCode.PROTOCOL_MISMATCH,
-                              f"protocol mismatch: server speaks {SUBPROTOCOL}, client offered {got}")
+        await transport.close(
+            CloseCode.PROTOCOL_MISMATCH,
+            f"protocol mismatch: server speaks {SUBPROTOCOL}, client offered {got}",
+        )
         return
     await ws.accept(subprotocol=SUBPROTOCOL)
     spec = settings.token(token_value)

@@ -45,15 +45,20 @@ def test_openapi_is_served_with_stable_operation_ids(client: TestClient) -> None
 
 @pytest.mark.parametrize(("method", "path"), [k for k in OPERATION_IDS if k[1] != "/healthz"])
 def test_routes_refuse_requests_without_a_valid_token(client: TestClient, method: str, path: str) -> None:
-    url = path.replace("{photoset_id}", "0" * 16).replace("{job_id}", "0" * 16).replace("{dataset_id}", "0" * 16)
+    url = (
+        path.replace("{photoset_id}", "0" * 16)
+        .replace("{job_id}", "0" * 16)
+        .replace("{dataset_id}", "0" * 16)
+    )
     for headers in ({}, {"Authorization": "Bearer wrong-token-xyz"}, {"Authorization": "Basic abc"}):
         r = client.request(method.upper(), url, headers=headers)
         assert r.status_code == 401, (method, path, r.status_code)
         assert "token" in r.json()["detail"]
 
 
-def test_healthz_needs_no_token_and_readyz_checks_dependencies(client: TestClient,
-                                                                auth: dict[str, Any]) -> None:
+def test_healthz_needs_no_token_and_readyz_checks_dependencies(
+    client: TestClient, auth: dict[str, Any]
+) -> None:
     assert client.get("/healthz").json() == {"status": "ok"}
     ready = client.get("/readyz", headers=auth)
     assert ready.status_code == 200 and ready.json()["checks"] == {"storage": "ok", "queue": "ok"}
@@ -66,10 +71,14 @@ def test_malformed_ids_are_422_not_path_tricks(client: TestClient, auth: dict[st
 
 def test_cors_is_configurable(settings: Settings) -> None:
     c = TestClient(create_app(settings.model_copy(update={"cors_origins": ["http://example.test"]})))
-    r = c.options("/v1/datasets", headers={"Origin": "http://example.test", "Access-Control-Request-Method": "GET"})
+    r = c.options(
+        "/v1/datasets", headers={"Origin": "http://example.test", "Access-Control-Request-Method": "GET"}
+    )
     assert r.headers.get("access-control-allow-origin") == "http://example.test"
     plain = TestClient(create_app(settings))
-    r = plain.options("/v1/datasets", headers={"Origin": "http://example.test", "Access-Control-Request-Method": "GET"})
+    r = plain.options(
+        "/v1/datasets", headers={"Origin": "http://example.test", "Access-Control-Request-Method": "GET"}
+    )
     assert "access-control-allow-origin" not in r.headers
 
 

@@ -13,8 +13,8 @@ from fastapi.testclient import TestClient
 from server.app import create_app
 from server.core.config import Settings
 from server.storage import Storage
-from tests.server.conftest import publish_synthetic_dataset
 from tests.server.api.test_photosets import _jpeg
+from tests.server.conftest import publish_synthetic_dataset
 
 
 @pytest.fixture
@@ -23,9 +23,14 @@ def client(settings: Settings) -> TestClient:
 
 
 def test_job_is_accepted_and_reported_queued(client: TestClient, auth: dict[str, Any]) -> None:
-    ps = client.post("/v1/photosets", files=[("files", ("a.jpg", _jpeg(), "image/jpeg"))], headers=auth).json()
-    r = client.post("/v1/jobs", json={"photoset_id": ps["id"], "options": {"set": ["superpixels.region_size=30"]}},
-                    headers=auth)
+    ps = client.post(
+        "/v1/photosets", files=[("files", ("a.jpg", _jpeg(), "image/jpeg"))], headers=auth
+    ).json()
+    r = client.post(
+        "/v1/jobs",
+        json={"photoset_id": ps["id"], "options": {"set": ["superpixels.region_size=30"]}},
+        headers=auth,
+    )
     assert r.status_code == 202, r.text
     job = r.json()
     assert job["state"] == "queued" and job["progress"] == 0.0 and job["kind"] == "build"
@@ -37,17 +42,24 @@ def test_job_is_accepted_and_reported_queued(client: TestClient, auth: dict[str,
 def test_job_refusals(client: TestClient, auth: dict[str, Any]) -> None:
     r = client.post("/v1/jobs", json={"photoset_id": "0" * 16}, headers=auth)
     assert r.status_code == 404 and "photoset" in r.json()["detail"]
-    ps = client.post("/v1/photosets", files=[("files", ("a.jpg", _jpeg(), "image/jpeg"))], headers=auth).json()
-    r = client.post("/v1/jobs", json={"photoset_id": ps["id"], "options": {"set": ["nosuchstage.x=1"]}},
-                    headers=auth)
+    ps = client.post(
+        "/v1/photosets", files=[("files", ("a.jpg", _jpeg(), "image/jpeg"))], headers=auth
+    ).json()
+    r = client.post(
+        "/v1/jobs", json={"photoset_id": ps["id"], "options": {"set": ["nosuchstage.x=1"]}}, headers=auth
+    )
     assert r.status_code == 422 and "STAGE.FIELD" in r.json()["detail"]
     r = client.post("/v1/jobs", json={"photoset_id": ps["id"], "options": {"bogus": 1}}, headers=auth)
     assert r.status_code == 422
     assert client.get("/v1/jobs/" + "0" * 16, headers=auth).status_code == 404
 
 
-def test_events_of_a_finished_job_end_at_once(client: TestClient, auth: dict[str, Any], settings: Settings) -> None:
-    ps = client.post("/v1/photosets", files=[("files", ("a.jpg", _jpeg(), "image/jpeg"))], headers=auth).json()
+def test_events_of_a_finished_job_end_at_once(
+    client: TestClient, auth: dict[str, Any], settings: Settings
+) -> None:
+    ps = client.post(
+        "/v1/photosets", files=[("files", ("a.jpg", _jpeg(), "image/jpeg"))], headers=auth
+    ).json()
     job = client.post("/v1/jobs", json={"photoset_id": ps["id"]}, headers=auth).json()
     Storage(settings.storage).update_job(job["id"], lambda r: r.update(state="failed", error="boom"))
     with client.stream("GET", f"/v1/jobs/{job['id']}/events", headers=auth) as s:
@@ -55,7 +67,9 @@ def test_events_of_a_finished_job_end_at_once(client: TestClient, auth: dict[str
     assert text.startswith("event: end\ndata: ") and '"error":"boom"' in text
 
 
-def test_datasets_list_get_package_delete(client: TestClient, auth: dict[str, Any], settings: Settings) -> None:
+def test_datasets_list_get_package_delete(
+    client: TestClient, auth: dict[str, Any], settings: Settings
+) -> None:
     storage = Storage(settings.storage)
     did = publish_synthetic_dataset(storage)
     (storage.root / "datasets" / ".tmp-0123456789abcdef").mkdir()  # a publish in progress is never listed
@@ -75,16 +89,25 @@ def test_datasets_list_get_package_delete(client: TestClient, auth: dict[str, An
 
 def test_render_request_becomes_a_job(client: TestClient, auth: dict[str, Any], settings: Settings) -> None:
     did = publish_synthetic_dataset(Storage(settings.storage))
-    for bad in ({"path": {}}, {"path": {"frames": []}},
-                {"path": [{"position": [0, 0], "quaternion": [1, 0, 0, 0]}]},
-                {"path": [{"position": [0, 0, 0], "quaternion": [0, 0, 0, 0]}]},
-                {"path": [{"position": [0, 0, 0], "quaternion": [1, 0, 0, 0]}], "width": 64}):
+    for bad in (
+        {"path": {}},
+        {"path": {"frames": []}},
+        {"path": [{"position": [0, 0], "quaternion": [1, 0, 0, 0]}]},
+        {"path": [{"position": [0, 0, 0], "quaternion": [0, 0, 0, 0]}]},
+        {"path": [{"position": [0, 0, 0], "quaternion": [1, 0, 0, 0]}], "width": 64},
+    ):
         r = client.post(f"/v1/datasets/{did}/renders", json=bad, headers=auth)
         assert r.status_code == 422, (bad, r.text)
-    path = {"format": "ibr-camera-path", "version": 1, "fps": 10,
-            "frames": [{"position": [0, 0, 0], "quaternion": [1, 0, 0, 0]}]}
+    path = {
+        "format": "ibr-camera-path",
+        "version": 1,
+        "fps": 10,
+        "frames": [{"position": [0, 0, 0], "quaternion": [1, 0, 0, 0]}],
+    }
     r = client.post(f"/v1/datasets/{did}/renders", json={"path": path}, headers=auth)
     assert r.status_code == 202 and r.json()["kind"] == "render" and r.json()["dataset_id"] == did
-    assert client.post("/v1/datasets/" + "0" * 16 + "/renders", json={"path": path},
-                       headers=auth).status_code == 404
+    assert (
+        client.post("/v1/datasets/" + "0" * 16 + "/renders", json={"path": path}, headers=auth).status_code
+        == 404
+    )
     assert client.get(f"/v1/jobs/{r.json()['id']}/video", headers=auth).status_code == 409

@@ -57,7 +57,9 @@ def test_zip_upload_with_cameras(client: TestClient, auth: dict[str, Any]) -> No
         z.writestr("scene/cameras.json", '{"images": []}')
         z.writestr("__MACOSX/._0000.jpg", b"junk")
         z.writestr("scene/.DS_Store", b"junk")
-    r = client.post("/v1/photosets", files=[("files", ("s.zip", buf.getvalue(), "application/zip"))], headers=auth)
+    r = client.post(
+        "/v1/photosets", files=[("files", ("s.zip", buf.getvalue(), "application/zip"))], headers=auth
+    )
     assert r.status_code == 201, r.text
     assert [f["name"] for f in r.json()["files"]] == ["0000.jpg", "0001.jpg"] and r.json()["has_cameras"]
 
@@ -76,23 +78,36 @@ def _zip_with(name: str, data: bytes = b"x", symlink: bool = False) -> bytes:
 @pytest.mark.parametrize(
     ("files", "status", "words"),
     [
-        ([("files", ("notes.txt", b"hello, not a photo", "text/plain"))], 415, "notes.txt: not a JPEG or PNG"),
+        (
+            [("files", ("notes.txt", b"hello, not a photo", "text/plain"))],
+            415,
+            "notes.txt: not a JPEG or PNG",
+        ),
         ([("files", ("fake.jpg", b"GIF89a" + b"\0" * 100, "image/jpeg"))], 415, "fake.jpg"),
-        ([("files", ("a.jpg", _jpeg(), "image/jpeg")), ("files", ("evil.exe", b"MZ\x90\x00", "x/y"))], 415,
-         "evil.exe"),
+        (
+            [("files", ("a.jpg", _jpeg(), "image/jpeg")), ("files", ("evil.exe", b"MZ\x90\x00", "x/y"))],
+            415,
+            "evil.exe",
+        ),
         ([("files", ("s.zip", _zip_with("../../etc/passwd.jpg"), "application/zip"))], 400, "'..'"),
         ([("files", ("s.zip", _zip_with("/abs/x.jpg"), "application/zip"))], 400, "absolute"),
-        ([("files", ("s.zip", _zip_with("link.jpg", b"/etc/passwd", symlink=True), "application/zip"))], 400,
-         "symbolic link"),
+        (
+            [("files", ("s.zip", _zip_with("link.jpg", b"/etc/passwd", symlink=True), "application/zip"))],
+            400,
+            "symbolic link",
+        ),
         ([("files", ("s.zip", b"PK\x03\x04 truncated", "application/zip"))], 415, "not a valid zip"),
-        ([("files", ("a.jpg", _jpeg(), "image/jpeg")), ("files", ("a.jpg", _jpeg(seed=3), "image/jpeg"))], 400,
-         "two files named"),
+        (
+            [("files", ("a.jpg", _jpeg(), "image/jpeg")), ("files", ("a.jpg", _jpeg(seed=3), "image/jpeg"))],
+            400,
+            "two files named",
+        ),
         ([("files", ("cameras.json", b"{bad", "application/json"))], 422, "cameras.json"),
     ],
 )
-def test_refusals_name_the_problem_and_store_nothing(client: TestClient, auth: dict[str, Any],
-                                                     settings: Settings, files: list[Any], status: int,
-                                                     words: str) -> None:
+def test_refusals_name_the_problem_and_store_nothing(
+    client: TestClient, auth: dict[str, Any], settings: Settings, files: list[Any], status: int, words: str
+) -> None:
     r = client.post("/v1/photosets", files=files, headers=auth)
     assert r.status_code == status, r.text
     assert words in r.json()["detail"]
@@ -108,14 +123,19 @@ def test_upload_over_the_limit_is_refused(settings: Settings, auth: dict[str, An
     boundary = "xyzboundary"
 
     def chunks():  # type: ignore[no-untyped-def]
-        yield (f"--{boundary}\r\nContent-Disposition: form-data; name=\"files\"; filename=\"a.jpg\"\r\n"
-               "Content-Type: image/jpeg\r\n\r\n").encode()
+        yield (
+            f'--{boundary}\r\nContent-Disposition: form-data; name="files"; filename="a.jpg"\r\n'
+            "Content-Type: image/jpeg\r\n\r\n"
+        ).encode()
         for i in range(0, len(body), 8192):
-            yield body[i:i + 8192]
+            yield body[i : i + 8192]
         yield f"\r\n--{boundary}--\r\n".encode()
 
-    r = small.post("/v1/photosets", content=chunks(),
-                   headers={**auth, "Content-Type": f"multipart/form-data; boundary={boundary}"})
+    r = small.post(
+        "/v1/photosets",
+        content=chunks(),
+        headers={**auth, "Content-Type": f"multipart/form-data; boundary={boundary}"},
+    )
     assert r.status_code == 413, r.text
     assert _stored(settings) == []
 
@@ -126,18 +146,32 @@ def test_zip_whose_contents_exceed_the_limit_is_refused(settings: Settings, auth
         z.writestr("a.jpg", _jpeg())
         z.writestr("zeros.png", b"\0" * 2_000_000)  # compresses to a few KB: a small zip bomb
     small = TestClient(create_app(settings.model_copy(update={"max_upload_bytes": 500_000})))
-    r = small.post("/v1/photosets", files=[("files", ("b.zip", buf.getvalue(), "application/zip"))], headers=auth)
+    r = small.post(
+        "/v1/photosets", files=[("files", ("b.zip", buf.getvalue(), "application/zip"))], headers=auth
+    )
     assert r.status_code == 413 and "uncompressed" in r.json()["detail"]
     assert _stored(settings) == []
 
 
 def test_per_token_upload_limit(settings: Settings) -> None:
-    s = settings.model_copy(update={"tokens": Settings(
-        tokens='[{"token": "small-token-123", "max_upload_bytes": 1000}, {"token": "big-token-12345"}]').tokens})
+    s = settings.model_copy(
+        update={
+            "tokens": Settings(
+                tokens='[{"token": "small-token-123", "max_upload_bytes": 1000}, '
+                '{"token": "big-token-12345"}]'
+            ).tokens
+        }
+    )
     c = TestClient(create_app(s))
     files = [("files", ("a.jpg", _jpeg(), "image/jpeg"))]
-    assert c.post("/v1/photosets", files=files, headers={"Authorization": "Bearer small-token-123"}).status_code == 413
-    assert c.post("/v1/photosets", files=files, headers={"Authorization": "Bearer big-token-12345"}).status_code == 201
+    assert (
+        c.post("/v1/photosets", files=files, headers={"Authorization": "Bearer small-token-123"}).status_code
+        == 413
+    )
+    assert (
+        c.post("/v1/photosets", files=files, headers={"Authorization": "Bearer big-token-12345"}).status_code
+        == 201
+    )
 
 
 def test_no_files_is_a_422(client: TestClient, auth: dict[str, Any]) -> None:

@@ -33,8 +33,13 @@ from tests.server.conftest import TOKEN, publish_synthetic_dataset
 def setup(tmp_path_factory: pytest.TempPathFactory) -> tuple[TestClient, str]:
     """One app and dataset for the module (the package loads once: sessions share it)."""
     root = tmp_path_factory.mktemp("sessions")
-    s = Settings(storage=root / "storage", tokens=TOKEN, render_backend="reference", web_dir=root / "no-web",
-                 stats_interval_s=0.5)
+    s = Settings(
+        storage=root / "storage",
+        tokens=TOKEN,
+        render_backend="reference",
+        web_dir=root / "no-web",
+        stats_interval_s=0.5,
+    )
     did = publish_synthetic_dataset(Storage(s.storage))
     return TestClient(create_app(s)), did
 
@@ -64,8 +69,12 @@ def _next_error(ws: Any) -> Error:
 
 def _pose(info: SceneInfo, seq: int, dx: float = 0.0) -> str:
     p = info.initial_pose
-    return Pose(seq=seq, client_time_ms=seq * 10.0, position=(p.position[0] + dx, p.position[1], p.position[2]),
-                quaternion=p.quaternion).model_dump_json()
+    return Pose(
+        seq=seq,
+        client_time_ms=seq * 10.0,
+        position=(p.position[0] + dx, p.position[1], p.position[2]),
+        quaternion=p.quaternion,
+    ).model_dump_json()
 
 
 def test_hello_scene_info_and_frames_answer_poses(setup: tuple[TestClient, str]) -> None:
@@ -111,15 +120,19 @@ def test_moving_poses_get_reduced_frames_then_a_full_one_at_rest(setup: tuple[Te
     [
         ("{oops", "invalid_json"),
         ('{"type": "fly"}', "unknown_type"),
-        ('{"type": "pose", "seq": 1, "client_time_ms": 0, "position": [NaN, 0, 0], "quaternion": [1, 0, 0, 0]}',
-         "invalid_message"),
+        (
+            '{"type": "pose", "seq": 1, "client_time_ms": 0, "position": [NaN, 0, 0], '
+            '"quaternion": [1, 0, 0, 0]}',
+            "invalid_message",
+        ),
         ('{"type": "set_viewport", "width": 100000, "height": 100000}', "invalid_viewport"),
         ('{"type": "set_mode", "mode": "nope"}', "unknown_mode"),
         ('{"type": "hello", "width": 10, "height": 10}', "invalid_message"),
     ],
 )
-def test_bad_messages_get_an_error_and_the_session_goes_on(setup: tuple[TestClient, str], text: str,
-                                                           code: str) -> None:
+def test_bad_messages_get_an_error_and_the_session_goes_on(
+    setup: tuple[TestClient, str], text: str, code: str
+) -> None:
     client, did = setup
     with client.websocket_connect(_url(did), subprotocols=[SUBPROTOCOL]) as ws:
         ws.send_text(Hello(width=64, height=48, adaptive=False).model_dump_json())
@@ -135,7 +148,9 @@ def test_bad_messages_get_an_error_and_the_session_goes_on(setup: tuple[TestClie
 def test_huge_viewport_in_hello_is_refused_until_a_valid_hello(setup: tuple[TestClient, str]) -> None:
     client, did = setup
     with client.websocket_connect(_url(did), subprotocols=[SUBPROTOCOL]) as ws:
-        ws.send_text('{"type": "pose", "seq": 1, "client_time_ms": 0, "position": [0,0,0], "quaternion": [1,0,0,0]}')
+        ws.send_text(
+            '{"type": "pose", "seq": 1, "client_time_ms": 0, "position": [0,0,0], "quaternion": [1,0,0,0]}'
+        )
         assert _next_error(ws).code == "hello_expected"
         ws.send_text(Hello(width=100000, height=100000).model_dump_json())
         err = _next_error(ws)
@@ -144,7 +159,9 @@ def test_huge_viewport_in_hello_is_refused_until_a_valid_hello(setup: tuple[Test
         assert isinstance(parse_server_message(ws.receive_text()), SceneInfo)
 
 
-def _close_code(client: TestClient, url: str, subprotocols: list[str], first: str | None = None) -> tuple[int, str]:
+def _close_code(
+    client: TestClient, url: str, subprotocols: list[str], first: str | None = None
+) -> tuple[int, str]:
     with client.websocket_connect(url, subprotocols=subprotocols) as ws:
         if first:
             ws.send_text(first)
@@ -158,8 +175,12 @@ def test_close_codes(setup: tuple[TestClient, str]) -> None:
     client, did = setup
     code, reason = _close_code(client, _url(did), ["ibr-v0"])
     assert code == 1002 and "ibr-v1" in reason and "ibr-v0" in reason
-    code, reason = _close_code(client, _url(did), [SUBPROTOCOL],
-                               json.dumps({"type": "hello", "width": 64, "height": 48, "protocol_version": 2}))
+    code, reason = _close_code(
+        client,
+        _url(did),
+        [SUBPROTOCOL],
+        json.dumps({"type": "hello", "width": 64, "height": 48, "protocol_version": 2}),
+    )
     assert code == 1002 and "version 2" in reason
     assert _close_code(client, _url(did, "wrong-token-123"), [SUBPROTOCOL])[0] == 4001
     assert _close_code(client, f"/v1/datasets/{did}/session", [SUBPROTOCOL])[0] == 4001
@@ -168,8 +189,9 @@ def test_close_codes(setup: tuple[TestClient, str]) -> None:
 
 def test_token_may_travel_as_a_subprotocol(setup: tuple[TestClient, str]) -> None:
     client, did = setup
-    with client.websocket_connect(f"/v1/datasets/{did}/session",
-                                  subprotocols=[SUBPROTOCOL, f"ibr-token.{TOKEN}"]) as ws:
+    with client.websocket_connect(
+        f"/v1/datasets/{did}/session", subprotocols=[SUBPROTOCOL, f"ibr-token.{TOKEN}"]
+    ) as ws:
         assert ws.accepted_subprotocol == SUBPROTOCOL
         ws.send_text(Hello(width=32, height=24).model_dump_json())
         assert isinstance(parse_server_message(ws.receive_text()), SceneInfo)
