@@ -46,9 +46,13 @@ class Programs:
         self.restrict = ctx.program(vertex_shader=fs, fragment_shader=shader_source("poisson_restrict.frag"))
         self.prolong = ctx.program(vertex_shader=fs, fragment_shader=shader_source("poisson_prolong.frag"))
         self.jacobi = ctx.program(vertex_shader=fs, fragment_shader=shader_source("poisson_jacobi.frag"))
+        self.jacobi_fine = ctx.program(
+            vertex_shader=fs, fragment_shader=shader_source("poisson_jacobi_fine.frag")
+        )
+        self.compose = ctx.program(vertex_shader=fs, fragment_shader=shader_source("poisson_compose.frag"))
         self.fullscreen = {
             name: ctx.vertex_array(getattr(self, name), [])
-            for name in ("blend", "restrict", "prolong", "jacobi")
+            for name in ("blend", "restrict", "prolong", "jacobi", "jacobi_fine", "compose")
         }
 
     @classmethod
@@ -101,13 +105,15 @@ class FrameTargets:
         self.final = ctx.texture((width, height), 4)
         self.final.filter = (moderngl.NEAREST, moderngl.NEAREST)
         self.final_fbo = ctx.framebuffer([self.final])
-        # covered pixels get depth 0.5 from the blend pass, holes keep 1.0: the finest-level hole-filling
-        # passes are depth-tested against it, so only hole pixels run them
+        # the blend pass writes depth 0.5 where it covers a pixel, holes keep 1.0: the finest-level
+        # hole-filling passes are depth-tested against it (0.5 < 1.0), so only hole pixels run them
         self.hole_depth = ctx.depth_renderbuffer((width, height))
+        self.blend_fbo = ctx.framebuffer([self.final], self.hole_depth)
+        self.compose_fbo = ctx.framebuffer([self.final], self.hole_depth)
+        self.compose_fbo.depth_mask = False
         self.levels = pyramid_sizes(width, height, levels)
-        # per level: values (restricted), two work textures for ping-pong. Level 0: the blend pass writes
-        # its result into both work textures (values = the first)
-        self.values: list[moderngl.Texture] = []
+        # per level: values (restricted; level 0: the blended RGBA8 image), two work textures (ping-pong)
+        self.values: list[moderngl.Texture] = [self.final]
         self.work: list[tuple[moderngl.Texture, moderngl.Texture]] = []
         self.values_fbo: list[moderngl.Framebuffer | None] = [None]
         self.work_fbo: list[tuple[moderngl.Framebuffer, moderngl.Framebuffer]] = []
@@ -117,9 +123,8 @@ class FrameTargets:
             a.filter = b.filter = (moderngl.NEAREST, moderngl.NEAREST)
             self.work.append((a, b))
             if i == 0:
-                self.values.append(a)
-                fa = ctx.framebuffer([a, self.final], self.hole_depth)
-                fb = ctx.framebuffer([b, self.final], self.hole_depth)
+                fa = ctx.framebuffer([a], self.hole_depth)
+                fb = ctx.framebuffer([b], self.hole_depth)
                 fa.depth_mask = fb.depth_mask = False
                 self.work_fbo.append((fa, fb))
             else:
@@ -128,14 +133,12 @@ class FrameTargets:
                 self.values.append(v)
                 self.values_fbo.append(ctx.framebuffer([v]))
                 self.work_fbo.append((ctx.framebuffer([a]), ctx.framebuffer([b])))
-        self.lin = self.work[0][0]
-        self.blend_fbo = ctx.framebuffer([self.work[0][0], self.final, self.work[0][1]], self.hole_depth)
         self.samples = ctx.query(samples=True)
 
     def release(self) -> None:
         for layer in self.layers:
             layer.release()
-        objs: list[object] = [self.blend_fbo, self.final_fbo, self.final, self.hole_depth]
+        objs: list[object] = [self.blend_fbo, self.compose_fbo, self.final_fbo, self.final, self.hole_depth]
         objs += [f for f in self.values_fbo if f is not None]  # (queries have no release)
         objs += self.values[1:]
         for pair in self.work + self.work_fbo:
@@ -200,6 +203,9 @@ class PoissonPass:
         set_uniform(self.programs.prolong, "values", 1)
         set_uniform(self.programs.restrict, "fine", 0)
         set_uniform(self.programs.jacobi, "u", 0)
+        set_uniform(self.programs.jacobi_fine, "u", 0)
+        set_uniform(self.programs.jacobi_fine, "known", 1)
+        set_uniform(self.programs.compose, "u", 0)
 
     def _level_depth(self, level: int) -> None:
         """Depth-test the finest level's passes against the hole mask; coarser levels run everywhere."""
@@ -213,25 +219,30 @@ class PoissonPass:
         self.programs.fullscreen[name].render(moderngl.TRIANGLES, vertices=3)
 
     def _jacobi(
-        self, targets: FrameTargets, level: int, src: moderngl.Texture, iterations: int
+        self, targets: FrameTargets, level: int, src: moderngl.Texture, iterations: int, fine: bool
     ) -> moderngl.Texture:
-        """Ping-pong `iterations` sweeps starting from `src`; returns the texture holding the result."""
+        """Ping-pong `iterations` sweeps starting from `src`; returns the texture holding the result.
+        `fine`: the finest level's hole-only variant that reads known pixels from the blended image."""
         a, b = targets.work[level]
         fa, fb = targets.work_fbo[level]
-        self._level_depth(level)
+        if fine:
+            self.ctx.enable(moderngl.DEPTH_TEST)
+            targets.final.use(1)
+        else:
+            self.ctx.disable(moderngl.DEPTH_TEST)
+        name = "jacobi_fine" if fine else "jacobi"
         cur = src
         for _ in range(iterations):
             dst, dfbo = (b, fb) if cur is a else (a, fa)
             cur.use(0)
-            self._draw("jacobi", dfbo)
+            self._draw(name, dfbo)
             cur = dst
         return cur
 
     def run(self, targets: FrameTargets, iterations: int, coarse_iterations: int) -> None:
-        """Fill the holes of `targets.lin` (a = 0) and write the RGBA8 output `targets.final`."""
+        """Fill the holes of the blended image `targets.final` (a = 0 there) in place."""
         self.ctx.disable(moderngl.DEPTH_TEST | moderngl.BLEND)
         n = len(targets.levels)
-        # finest level: hole pixels only (depth 1.0 from the blend pass; 0.5 < 1.0), no depth writes
         self.ctx.depth_func = "<"
         for lvl in range(1, n):
             self._level_depth(lvl)
@@ -239,19 +250,20 @@ class PoissonPass:
             fbo = targets.values_fbo[lvl]
             assert fbo is not None
             self._draw("restrict", fbo)
-        if n == 1:
-            self._jacobi(targets, 0, targets.values[0], max(coarse_iterations, 1))
-            self.ctx.disable(moderngl.DEPTH_TEST)
-            return
-        u = self._jacobi(targets, n - 1, targets.values[n - 1], coarse_iterations)
-        for lvl in range(n - 2, -1, -1):
-            a, b = targets.work[lvl]
-            fa, _ = targets.work_fbo[lvl]
-            u.use(0)
-            # level 0: `a` is being written, so read the known flags from its copy `b`
-            (b if lvl == 0 else targets.values[lvl]).use(1)
-            self._level_depth(lvl)
-            self._draw("prolong", fa)
-            u = self._jacobi(targets, lvl, a, iterations)
+        if n == 1:  # a tiny image: full sweeps from the blended image (holes start at 0)
+            u = self._jacobi(targets, 0, targets.final, max(coarse_iterations, 1), fine=False)
+        else:
+            u = self._jacobi(targets, n - 1, targets.values[n - 1], coarse_iterations, fine=False)
+            for lvl in range(n - 2, -1, -1):
+                a, _ = targets.work[lvl]
+                fa, _ = targets.work_fbo[lvl]
+                u.use(0)
+                targets.values[lvl].use(1)
+                self._level_depth(lvl)
+                self._draw("prolong", fa)
+                u = self._jacobi(targets, lvl, a, iterations, fine=lvl == 0)
+        self._level_depth(0)
+        u.use(0)
+        self._draw("compose", targets.compose_fbo)
         self.ctx.disable(moderngl.DEPTH_TEST)
         del u

@@ -51,10 +51,9 @@ def warp_selected(
 
 
 def to_uint8(rgb: np.ndarray) -> np.ndarray:
-    """[0, 1] float → uint8 with round-to-nearest (as a GL RGBA8 target); non-finite → 0."""
-    return np.round(np.clip(np.nan_to_num(rgb, nan=0.0, posinf=1.0, neginf=0.0), 0.0, 1.0) * 255.0).astype(
-        np.uint8
-    )
+    """[0, 1] float → uint8, rounding halves up (as Mesa writes a float into an RGBA8 target); NaN → 0."""
+    x = np.clip(np.nan_to_num(rgb, nan=0.0, posinf=1.0, neginf=0.0), 0.0, 1.0)
+    return np.floor(x * 255.0 + 0.5).astype(np.uint8)
 
 
 def empty_frame(request: RenderRequest, backend: str, cams: list[int], timings: dict[str, float]) -> Frame:
@@ -100,6 +99,8 @@ def render_ours(state: RendererState, request: RenderRequest, drop_synthesized: 
     hole_fraction = float(1.0 - known.mean()) if known.size else 0.0
     holes_ran = hole_fraction > 0
     if holes_ran:
+        # as on the GPU, the holes are filled from the blended image at 8 bits
+        rgb = to_uint8(rgb).astype(np.float32) / np.float32(255.0)
         rgb = poisson.fill_holes(
             rgb, known, cfg.poisson_levels, cfg.poisson_iterations, cfg.poisson_coarse_iterations
         )

@@ -135,7 +135,7 @@ def rasterize(
     covered = best_sp >= 0
     color = np.zeros((n_pix, 3), np.float32)
     if covered.any():
-        color[covered] = np.round(bilinear(photo, best_uv[covered]) * 255.0) / 255.0
+        color[covered] = np.floor(bilinear(photo, best_uv[covered]) * 255.0 + 0.5) / 255.0
     code = np.zeros(n_pix, np.uint8)
     spc = best_sp[covered]
     code[covered] = 1 + 2 * geom.synthesized[spc] + 4 * geom.correspondence[spc]

@@ -9,9 +9,7 @@ uniform vec3 rel_center[4];  // input camera centre - novel camera centre
 uniform float eps;
 uniform float unreliable;    // factor for the other when one is synthesized without correspondence
 uniform float farther;       // factor for the farther when both are synthesized
-layout(location = 0) out vec4 out_lin;    // RGBA32F: blended rgb, a = 1 (holes are discarded)
-layout(location = 1) out vec4 out_final;  // RGBA8 output
-layout(location = 2) out vec4 out_copy;   // RGBA32F copy of out_lin (the hole filling's ping-pong twin)
+layout(location = 0) out vec4 out_final;  // RGBA8 output, a = 1 (holes are discarded: a stays 0)
 const float INF = 1e30;
 
 void candidate(int k, vec4 c, float z, vec3 d, inout float pen[4], inout int code[4],
@@ -71,7 +69,5 @@ void main() {
     float total = w1 + w2;
     if (total <= 0.0) total = 1.0;
     vec3 c = (w1 / total) * c1 + (w2 / total) * c2;
-    out_lin = vec4(c, 1.0);
     out_final = vec4(c, 1.0);
-    out_copy = vec4(c, 1.0);
 }

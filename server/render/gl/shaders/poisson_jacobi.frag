@@ -2,7 +2,6 @@
 // Pass 3, one Jacobi sweep of the Laplace equation on the holes (a = 0); known pixels (a > 0) fixed.
 uniform sampler2D u;
 layout(location = 0) out vec4 out_value;
-layout(location = 1) out vec4 out_final;
 void main() {
     ivec2 p = ivec2(gl_FragCoord.xy);
     ivec2 sz = textureSize(u, 0);
@@ -17,5 +16,4 @@ void main() {
     }
     vec4 r = (v.a <= 0.0 && n > 0.0) ? vec4(s / n, 0.0) : v;
     out_value = r;
-    out_final = vec4(r.rgb, 1.0);
 }

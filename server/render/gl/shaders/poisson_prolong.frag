@@ -4,11 +4,10 @@
 uniform sampler2D coarse;   // solution of the coarser level
 uniform sampler2D values;   // this level's restricted values (a = known)
 layout(location = 0) out vec4 out_value;
-layout(location = 1) out vec4 out_final;
 void main() {
     ivec2 p = ivec2(gl_FragCoord.xy);
     vec4 v = texelFetch(values, p, 0);
-    if (v.a > 0.0) { out_value = v; out_final = vec4(v.rgb, 1.0); return; }
+    if (v.a > 0.0) { out_value = v; return; }
     ivec2 cs = textureSize(coarse, 0) - 1;
     vec2 c = (vec2(p) + 0.5) * 0.5 - 0.5;
     vec2 i0f = floor(c);
@@ -19,5 +18,4 @@ void main() {
     vec3 bot = texelFetch(coarse, ivec2(a.x, b.y), 0).rgb * (1.0 - f.x) + texelFetch(coarse, ivec2(b.x, b.y), 0).rgb * f.x;
     vec3 r = top * (1.0 - f.y) + bot * f.y;
     out_value = vec4(r, 0.0);
-    out_final = vec4(r, 1.0);
 }
