@@ -238,6 +238,7 @@ def test_viewer_streams_frames_and_walks_forward(uploaded: dict, page: Any) -> N
     after = canvas_image(page)
 
     frames = moving["frames"] - start["frames"]
+    print(f"walk: {frames} frames while W was held for 1 s; HUD {moving['hud']}")
     log = page.evaluate("[window.ibr.viewer.frameLog, window.ibr.viewer.lastSentSeq]")
     assert frames >= 10, f"only {frames} frames while W was held for 1 s; recent frames, last seq: {log}"
     step = np.subtract(end["pose"]["position"], start["pose"]["position"])
@@ -423,6 +424,45 @@ def test_reconnects_after_a_server_restart_and_resumes_the_pose(uploaded: dict, 
     page.keyboard.up("s")
     page.wait_for_timeout(300)
     assert viewer_state(page)["frames"] > after["frames"], "no frames after the reconnect when moving"
+
+
+def test_messages_js_validates_what_it_sends_and_receives(server: LiveServer, page: Any) -> None:
+    """The schema copy in messages.js is enforced in the browser (extra, missing, non-finite, shape)."""
+    if not page.url.startswith(server.url):
+        page.goto(f"{server.url}/#/")
+    result = page.evaluate("""async () => {
+        const m = await import('/js/messages.js');
+        const tryBuild = (type, fields) => {
+            try { m.build(type, fields); return 'ok'; } catch (e) { return e.message; }
+        };
+        const pose = {seq: 1, client_time_ms: 5, position: [0, 0, 0], quaternion: [1, 0, 0, 0]};
+        const head = new TextEncoder().encode(JSON.stringify({type: 'frame', seq: 3, client_time_ms: 1,
+            width: 2, height: 2, quality: 80, adaptive: false, mode: 'ours', cameras_used: [1],
+            timings: {render_ms: 1, encode_ms: 1, queue_ms: 0, passes: {}},
+            server_received_ms: 1, server_sent_ms: 2}));
+        const buf = new Uint8Array(4 + head.length + 3);
+        new DataView(buf.buffer).setUint32(0, head.length, true);
+        buf.set(head, 4); buf.set([0xff, 0xd8, 0xff], 4 + head.length);
+        const frame = m.parseFrame(buf.buffer);
+        return {
+            valid: tryBuild('pose', pose),
+            extra: tryBuild('pose', {...pose, roll: 0}),
+            missing: tryBuild('pose', {seq: 1, position: [0, 0, 0], quaternion: [1, 0, 0, 0]}),
+            nan: tryBuild('pose', {...pose, position: [0, NaN, 0]}),
+            short: tryBuild('pose', {...pose, quaternion: [1, 0, 0]}),
+            negative: tryBuild('pose', {...pose, seq: -1}),
+            unknown: tryBuild('fly', {}),
+            frame: [frame.header.seq, frame.jpeg.length],
+        };
+    }""")
+    assert result["valid"] == "ok"
+    assert "roll" in result["extra"] and "not a field" in result["extra"]
+    assert "client_time_ms" in result["missing"] and "required" in result["missing"]
+    assert "position[1]" in result["nan"] and "finite" in result["nan"]
+    assert "quaternion" in result["short"]
+    assert "seq" in result["negative"]
+    assert "unknown message type" in result["unknown"]
+    assert result["frame"] == [3, 3]
 
 
 def test_full_screen_button(uploaded: dict, page: Any) -> None:
