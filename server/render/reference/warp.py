@@ -147,10 +147,10 @@ def build_geometry(
     labels = np.asarray(image.labels, np.int32)
     ext = matte_extension(labels, np.where(usable, depth, 0.0), matte_radius, matte_tolerance)
     # cells whose source pixels all belong to other superpixels (outside the matte) draw nothing: cull
-    live = cell_covers_matte(labels, ext, rest[a], float(image.cell_size), cell_sp)
-    a, b, cc, d, cell_sp = a[live], b[live], cc[live], d[live], cell_sp[live]
+    live = triangles_cover_matte(labels, ext, rest[a], float(image.cell_size), cell_sp).reshape(-1)
     triangles = np.stack([np.column_stack([a, b, d]), np.column_stack([a, d, cc])], axis=1).reshape(-1, 3)
-    triangle_sp = np.repeat(cell_sp, 2).astype(np.int32)
+    triangles = triangles[live]
+    triangle_sp = np.repeat(cell_sp, 2)[live].astype(np.int32)
 
     centroid = np.asarray(image.sp_centroid, np.float64).reshape(S, 2)
     center_world = image.camera.backproject(centroid, np.where(usable, depth, 1.0))
@@ -171,29 +171,41 @@ def build_geometry(
     )
 
 
-def cell_covers_matte(
+def triangles_cover_matte(
     labels: NDArray[np.int32],
     ext: NDArray[np.int32],
     corner: NDArray[np.float32],
     cell: float,
     cell_sp: NDArray[np.int64],
 ) -> NDArray[np.bool_]:
-    """(C,) whether a grid cell (rest top-left corner (C, 2), side `cell` px) samples at least one source
-    pixel of its superpixel's matte (label or extension). Conservative: the pixels tested are all those
-    with floor(x0) ≤ x ≤ ceil(x0 + cell) (the texel rounding of any point of the cell lands there)."""
+    """(C, 2): whether each triangle of each grid cell — (a, b, d) above the diagonal, (a, d, c) below,
+    rest top-left corner (C, 2), side `cell` px — samples at least one source pixel of its superpixel's
+    matte (label or extension); the others draw nothing and are culled. Conservative: a pixel counts
+    when its square [x ± ½]×[y ± ½] meets the triangle (texel rounding maps a point there); pixels
+    clamped at the image border always count."""
     H, W = labels.shape
-    live = np.zeros(len(cell_sp), bool)
+    live = np.zeros((len(cell_sp), 2), bool)
     if len(cell_sp) == 0:
         return live
-    x0 = np.floor(corner[:, 0].astype(np.float64)).astype(np.int64)
-    y0 = np.floor(corner[:, 1].astype(np.float64)).astype(np.int64)
+    cx, cy = corner[:, 0].astype(np.float64), corner[:, 1].astype(np.float64)
+    x0, y0 = np.floor(cx).astype(np.int64), np.floor(cy).astype(np.int64)
     n = int(np.ceil(cell)) + 2
     s = cell_sp.astype(np.int32)
     for dy in range(n):
-        py = np.clip(y0 + dy, 0, H - 1)
+        py_raw = y0 + dy
+        py = np.clip(py_raw, 0, H - 1)
         for dx in range(n):
-            px = np.clip(x0 + dx, 0, W - 1)
-            live |= (labels[py, px] == s) | np.any(ext[py, px] == s[:, None], axis=1)
+            px_raw = x0 + dx
+            px = np.clip(px_raw, 0, W - 1)
+            match = (labels[py, px] == s) | np.any(ext[py, px] == s[:, None], axis=1)
+            if not match.any():
+                continue
+            clamped = (px != px_raw) | (py != py_raw)
+            # square meets {u ≥ v} (above the diagonal) / {v ≥ u} (below), u, v relative to the corner
+            upper = (px_raw + 0.5 - cx) - (py_raw - 0.5 - cy) >= 0
+            lower = (py_raw + 0.5 - cy) - (px_raw - 0.5 - cx) >= 0
+            live[:, 0] |= match & (upper | clamped)
+            live[:, 1] |= match & (lower | clamped)
     return live
 
 
