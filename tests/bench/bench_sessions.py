@@ -95,6 +95,7 @@ async def closed_loop(url: str, width: int, height: int, n: int) -> dict[str, An
     """One session, one pose at a time: latency vs the server's render time."""
     ws, info = await open_session(url, width, height, adaptive=False)
     lat, render, encode, queue = [], [], [], []
+    passes: dict[str, list[float]] = {}
     try:
         for i in range(n + 3):
             pose = path_pose(info, i * 0.1, i + 1)
@@ -111,6 +112,8 @@ async def closed_loop(url: str, width: int, height: int, n: int) -> dict[str, An
                 render.append(h.timings.render_ms)
                 encode.append(h.timings.encode_ms)
                 queue.append(h.timings.queue_ms)
+                for name, ms in h.timings.passes.items():
+                    passes.setdefault(name, []).append(ms)
     finally:
         await ws.close()
     med = statistics.median
@@ -120,6 +123,7 @@ async def closed_loop(url: str, width: int, height: int, n: int) -> dict[str, An
         "render_ms_median": med(render),
         "encode_ms_median": med(encode),
         "queue_ms_median": med(queue),
+        "engine_passes_ms_median": {k: round(med(v), 2) for k, v in passes.items()},
         "overhead_ms_median": med([a - b for a, b in zip(lat, render, strict=True)]),
         "overhead_vs_render_encode_ms_median": med(
             [a - b - c for a, b, c in zip(lat, render, encode, strict=True)]
