@@ -187,7 +187,10 @@ export class Viewer {
     let w = Math.max(16, Math.round(rect.width * dpr));
     let h = Math.max(16, Math.round(rect.height * dpr));
     let s = Math.min(1, Math.sqrt(MAX_VIEWPORT_PIXELS / (w * h)));
-    if (this.scene) s = Math.min(s, this.scene.max_width / w, this.scene.max_height / h);
+    // The server's limits (SceneInfo.max_*; before the first SceneInfo, its defaults 1920×1080).
+    const maxW = this.scene ? this.scene.max_width : 1920;
+    const maxH = this.scene ? this.scene.max_height : 1080;
+    s = Math.min(s, maxW / w, maxH / h);
     w = Math.max(16, Math.round(w * s));
     h = Math.max(16, Math.round(h * s));
     return { width: w, height: h };
