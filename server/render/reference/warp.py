@@ -255,25 +255,32 @@ def warp_image(
 ) -> WarpedImage:
     """Warp every usable superpixel of one image into `novel` (see the module docstring)."""
     S = geom.n_superpixels
-    uv, z = novel.project(geom.op_world) if len(geom.op_world) else (np.zeros((0, 2)), np.zeros(0))
-    bad_sample = ~(z > near) | ~np.all(np.isfinite(uv), axis=1) | ~np.all(np.abs(uv) < max_coord, axis=1)
+    # project the operator samples (comparisons with NaN are false: non-finite values count as bad)
+    Xc = geom.op_world @ novel.R.T + novel.t
+    z = Xc[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        u = (novel.K[0, 0] * Xc[:, 0] + novel.K[0, 1] * Xc[:, 1]) / z + novel.K[0, 2]
+        w = novel.K[1, 1] * Xc[:, 1] / z + novel.K[1, 2]
+    bad_sample = ~((z > near) & (np.abs(u) < max_coord) & (np.abs(w) < max_coord))
     bad_sp = np.bincount(geom.op_sp[bad_sample], minlength=S)[:S] > 0
-    uv = np.where(bad_sample[:, None], 0.0, uv)
-    q = (uv[:, 0] + 1j * uv[:, 1]).astype(np.complex64)
+    q = np.empty(len(z), np.complex64)
+    q.real = np.where(bad_sample, 0.0, u)
+    q.imag = np.where(bad_sample, 0.0, w)
     v = geom.W @ q if geom.W.shape[0] else np.zeros(0, np.complex64)
-    _, sp_depth = novel.project(geom.center_world)
-    keep = geom.usable & ~bad_sp & (sp_depth > near) & np.isfinite(sp_depth)
+    sp_depth = geom.center_world @ novel.R[2] + novel.t[2]
+    keep = geom.usable & ~bad_sp & (sp_depth > near)
     if drop_synthesized:
         keep &= ~geom.synthesized
-    pos = np.column_stack([v.real, v.imag]).astype(np.float64)
-    bad_vertex = ~np.all(np.isfinite(pos), axis=1) | ~np.all(np.abs(pos) < max_coord, axis=1)
+    bad_vertex = ~((np.abs(v.real) < max_coord) & (np.abs(v.imag) < max_coord))
     keep &= ~(np.bincount(geom.vertex_sp[bad_vertex], minlength=S)[:S] > 0)
     kv = keep[geom.vertex_sp]
-    pos[~kv] = 0.0
+    pos = np.zeros((len(v), 2), np.float32)
+    pos[kv, 0] = v.real[kv]
+    pos[kv, 1] = v.imag[kv]
     vz = np.where(kv, sp_depth[geom.vertex_sp], -1.0).astype(np.float32)
     n_tri = int(np.count_nonzero(keep[geom.triangle_sp]))
     return WarpedImage(
-        positions=pos.astype(np.float32),
+        positions=pos,
         vertex_depth=vz,
         keep=keep,
         sp_depth=np.where(keep, sp_depth, -1.0),
