@@ -92,6 +92,8 @@ class Config:
     """Sky components smaller than this fraction of the image are dropped."""
     plane_percentiles: tuple[float, ...] = (50.0, 95.0)
     """Finite-depth alternatives: fronto-parallel planes at these percentiles of the sample depths."""
+    second_pass: bool = True
+    """When the check rejects part of the candidate, cut again seeded by the confirmed sky only."""
     infinity_margin: float = 0.15
     """Sky must move at most this much more (fraction of pixels) under H∞ than under any finite plane."""
 
@@ -120,10 +122,13 @@ def _neg_log_model(cells: NDArray[np.int64], size: int) -> NDArray[np.float64]:
 
 
 def sky_cut(image: NDArray[np.uint8], labels: NDArray[np.int32], depthless: NDArray[np.bool_],
-            sample_mask: NDArray[np.bool_], config: Config) -> NDArray[np.bool_]:
+            sample_mask: NDArray[np.bool_], config: Config,
+            known_sky: NDArray[np.bool_] | None = None) -> NDArray[np.bool_]:
     """(H, W) sky mask by graph cut (see the module docstring), at the image's resolution.
 
     `depthless` is (S,) per superpixel, `sample_mask` (H, W) marks pixels holding a depth sample.
+    With `known_sky` ((H, W), sky already confirmed), only its top-row pixels are seeds and the sky
+    colour model is learnt from it (the second pass, after the at-infinity check).
     """
     h, w = labels.shape
     scale = min(1.0, config.work_width / max(w, 1))
@@ -133,16 +138,21 @@ def sky_cut(image: NDArray[np.uint8], labels: NDArray[np.int32], depthless: NDAr
         img = np.asarray(cv2.resize(image, dsize, interpolation=cv2.INTER_AREA), dtype=np.uint8)
         lab_s = cv2.resize(labels, dsize, interpolation=cv2.INTER_NEAREST)
         smp = cv2.resize(sample_mask.astype(np.uint8), dsize, interpolation=cv2.INTER_AREA) > 0
+        known = (None if known_sky is None else
+                 cv2.resize(known_sky.astype(np.uint8), dsize, interpolation=cv2.INTER_NEAREST) > 0)
     else:
-        img, lab_s, smp = image, labels, sample_mask
+        img, lab_s, smp, known = image, labels, sample_mask, known_sky
     free = depthless[lab_s] & ~smp
-    top_sp = np.unique(lab_s[0][depthless[lab_s[0]]])
     seeds = np.zeros_like(free)
     seeds[0] = free[0]
+    if known is not None:
+        seeds[0] &= known[0]
+        in_top = known & free
+    else:
+        in_top = np.isin(lab_s, np.unique(lab_s[0][depthless[lab_s[0]]]))
 
     cells = _joint_color_bins(img, config.color_bins)
     n_cells = config.color_bins ** 3
-    in_top = np.isin(lab_s, top_sp)
     cost_sky = _neg_log_model(cells[in_top], n_cells)[cells] * config.color_weight
     cost_non = _neg_log_model(cells[~depthless[lab_s]], n_cells)[cells] * config.color_weight
     cost_sky = np.where(free, cost_sky, FORCED)
@@ -303,8 +313,15 @@ def detect_sky(image: NDArray[np.uint8], sp: ImageSuperpixels, samples: ImageSam
         candidates = float(mask.mean())
         at_depths = [infinity_warps(image, camera, neighbours, depth=float(z))
                      for z in np.percentile(depths, config.plane_percentiles)]
-        mask, moved_frac = reject_moving_components(image, mask, infinity_warps(image, camera, neighbours),
-                                                    at_depths, config)
+        at_inf = infinity_warps(image, camera, neighbours)
+        first = mask
+        mask, moved_frac = reject_moving_components(image, first, at_inf, at_depths, config)
+        if config.second_pass and mask.any() and (first & ~mask).any():
+            # Part of the candidate was rejected (often sky merged with a blank wall at the top):
+            # cut again with the confirmed sky as the only seeds and colour model, check again.
+            second = sky_cut(image, labels, depthless, sample_mask.reshape(h, w), config, known_sky=mask)
+            kept, _ = reject_moving_components(image, second, at_inf, at_depths, config)
+            mask = mask | kept
         if not mask.any():
             return ImageSky(False, f"{reason}, but the sky candidate ({100 * candidates:.1f} % of the image) "
                                    f"is not at infinity: {100 * moved_frac:.0f} % of it moves in "
