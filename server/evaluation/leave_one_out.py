@@ -35,7 +35,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from proto.cameras import Camera, load_cameras_json, similarity_align
+from proto.cameras import Camera, load_cameras_json
 from proto.package import Package
 from server.evaluation.metrics import mean_scores, score_image
 from server.render.engine import Frame, Renderer, RenderRequest, create_renderer
@@ -103,19 +103,31 @@ def leave_one_out_views(package: Package) -> list[View]:
 def gt_to_package_transform(
     package: Package, gt_cameras: dict[str, Camera]
 ) -> tuple[float, NDArray[np.float64], NDArray[np.float64]]:
-    """Similarity (s, R, t) with package_point ≈ s·R·gt_point + t, from the camera centres of the
-    images both know (matched by file name). Needs ≥ 3 shared cameras; ValueError otherwise."""
-    src, dst = [], []
-    for im in package.images:
-        if im.name in gt_cameras:
-            src.append(gt_cameras[im.name].center)
-            dst.append(im.camera.center)
-    if len(src) < 3:
+    """Similarity (s, R, t) with package_point ≈ s·R·gt_point + t, from the cameras both know (matched
+    by file name). Needs ≥ 2 shared cameras at distinct positions; ValueError otherwise.
+
+    Camera centres along a street are nearly collinear, which leaves the rotation about the path
+    undetermined from centres alone (Umeyama), so R comes from the orientations: camera i gives
+    R_i = R_pkg,iᵀ·R_gt,i, and R is their chordal mean (SVD projection of Σ R_i); s and t then follow
+    from the centres by least squares."""
+    pairs = [(gt_cameras[im.name], im.camera) for im in package.images if im.name in gt_cameras]
+    if len(pairs) < 2:
         raise ValueError(
-            f"only {len(src)} of the package's images have ground-truth cameras: cannot align "
-            "the novel views (the capture cameras.json must name the package's photos)"
+            f"only {len(pairs)} of the package's images have ground-truth cameras: cannot align "
+            "the views (the ground-truth cameras.json must name the package's photos)"
         )
-    s, R, t = similarity_align(np.array(src), np.array(dst))
+    M = sum(pk.R.T @ gt.R for gt, pk in pairs)
+    U, _, Vt = np.linalg.svd(M)
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
+    R = U @ D @ Vt
+    a = np.array([R @ gt.center for gt, _ in pairs])
+    b = np.array([pk.center for _, pk in pairs])
+    da, db = a - a.mean(0), b - b.mean(0)
+    denom = float((da**2).sum())
+    if denom < 1e-18:
+        raise ValueError("the shared cameras all sit at one position: the scale cannot be aligned")
+    s = float((da * db).sum() / denom)
+    t = b.mean(0) - s * a.mean(0)
     return s, R, t
 
 

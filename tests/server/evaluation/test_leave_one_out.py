@@ -21,6 +21,7 @@ from proto.cameras import Camera  # noqa: E402
 from server.evaluation.leave_one_out import (  # noqa: E402
     EvalOptions,
     evaluate_package,
+    gt_to_package_transform,
     leave_one_out_views,
     novel_views,
     time_modes,
@@ -135,3 +136,17 @@ def test_novel_view_report_groups_by_kind(tmp_path):
     rep = evaluate_package(pk, EvalOptions(modes=("nearest",), timing_views=0, views=()), novel_dir=novel)
     assert set(rep["by_kind"]) == {"on_path", "off_path"}
     assert rep["modes"]["nearest"]["psnr_covered"] > 35
+
+
+def test_alignment_of_collinear_cameras_recovers_the_roll_about_the_path():
+    # rotation about the x axis (the capture path): invisible to a centres-only (Umeyama) alignment
+    ang = 0.7
+    R = np.array([[1, 0, 0], [0, np.cos(ang), -np.sin(ang)], [0, np.sin(ang), np.cos(ang)]])
+    pk = make_facade(with_proxy=False)
+    gt = {im.name: im.camera for im in pk.images}
+    for im in pk.images:
+        im.camera = transform_camera(im.camera, 0.5, R, np.array([0.0, 3.0, 1.0]))
+    s, R_est, t = gt_to_package_transform(pk, gt)
+    assert s == pytest.approx(0.5)
+    np.testing.assert_allclose(R_est, R, atol=1e-9)
+    np.testing.assert_allclose(t, [0.0, 3.0, 1.0], atol=1e-9)
