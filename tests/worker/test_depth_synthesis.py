@@ -199,3 +199,43 @@ def test_naive_fill_takes_median_of_neighbours():
     assert depth[2 * 12 + 7] == pytest.approx(4.0)  # below a known tree block, away from the wall
     # at the silhouette it mixes the wall (10) and the tree (4): the flaw synthesis avoids
     assert depth[2 * 12 + 6] == pytest.approx(7.0)
+
+
+def test_stages_run_through_the_cached_pipeline(tmp_path):
+    """sky → depth_synthesis → correspondences as pipeline stages over hand-built upstream artifacts:
+    per-image parts merge into the contracts, stats are filled, a rerun comes from the cache."""
+    from proto.cameras import Camera
+    from worker.artifacts import Calibration, Correspondences, DepthSamples, Ingested, Superpixels, Synthesis
+    from worker.pipeline import Pipeline
+    from worker.stages import correspondences, depth_synthesis, sky
+
+    img, sp, samples, _, _ = wall_and_tree()
+    K = np.array([[100.0, 0, 59.5], [0, 100.0, 39.5], [0, 0, 1]])
+    cams = [Camera(K=K, R=np.eye(3), t=np.array([-x, 0.0, 0.0]), width=120, height=80) for x in (0.0, 0.5)]
+    calib = Calibration(cameras=list(cams), points=np.zeros((1, 3)), colors=np.zeros((1, 3), np.uint8),
+                        observations=[(np.array([0]), np.array([[5.0, 5.0]])),
+                                      (np.array([0]), np.array([[15.0, 5.0]]))])
+    inputs = {
+        "ingest": Ingested(names=["a.jpg", "b.jpg"], images=[img, img], original_paths=["a", "b"],
+                           original_sizes=[(120, 80)] * 2),
+        "calibrate": calib,
+        "depth_samples": DepthSamples([samples, samples]),
+        "superpixels": Superpixels([sp, sp]),
+    }
+    stages = [m.stage(m.Config()) for m in (sky, depth_synthesis, correspondences)]
+    pipe = Pipeline(stages=stages, cache_dir=tmp_path, inputs=inputs)
+    out = pipe.run()
+    syn: Synthesis = out["depth_synthesis"]
+    assert len(syn.images) == 2 and syn.stats["filled_fraction"] == 1.0
+    # the depthless tree reaches the top border and nothing moves between the two identical views:
+    # the sky stage may take it for sky; either way every depthless superpixel is accounted for
+    assert syn.stats["targets"] + syn.stats["sky_superpixels"] == 2 * (2 + 6 * 8 - 4)
+    assert syn.stats["time_per_image_median_s"] > 0
+    sky_out = out["sky"]
+    assert len(sky_out.ran) == 2 and all("top border" in r for r in sky_out.reason)
+    assert all((m is not None) == ran for m, ran in zip(sky_out.masks, sky_out.ran, strict=True))
+    corr: Correspondences = out["correspondences"]
+    assert corr.edges.tolist() == [[0, 0, 1, 1]]
+    again = Pipeline(stages=stages, cache_dir=tmp_path, inputs=inputs)
+    again.run()
+    assert again.cached == {"sky": True, "depth_synthesis": True, "correspondences": True}
