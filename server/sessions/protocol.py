@@ -408,6 +408,10 @@ class Session:
         except InvalidPoseError as e:
             await self.error("invalid_pose", str(e), seq=pose.seq)
             return False
+        except (RuntimeError, ValueError, OSError) as e:  # e.g. encoding; the session goes on
+            log.exception("frame for pose %d failed", pose.seq)
+            await self.error("render_failed", f"{type(e).__name__}: {e}", seq=pose.seq)
+            return False
         header = FrameHeader(
             seq=pose.seq,
             client_time_ms=pose.client_time_ms,
