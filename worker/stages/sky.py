@@ -23,12 +23,18 @@ Blank walls and depthless textures touching the top border (which the cut alone 
 with parallax, or fit their own depth better than infinity, and fail; sky does not move. Without
 registered neighbours this check is skipped (and the reason says so).
 
+Once some sky is confirmed, a second cut is seeded by it alone (its colours are the sky model; the
+other top-border pixels are not forced), may also take the sample-free pixels of superpixels with
+depth that touch the confirmed sky (SLIC superpixels straddling a skyline), with contrast-sensitive
+smoothness inside superpixels; its components pass the same check with `max_inconsistent_second`.
+
 The sky depth is the `depth_percentile` percentile of the image's sample depths × `depth_factor`. The cut
 runs at `work_width` pixels wide at most (the mask is scaled back up, nearest neighbour).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import time
 from dataclasses import dataclass
@@ -93,6 +99,13 @@ class Config:
     plane_percentiles: tuple[float, ...] = (50.0, 95.0)
     """Finite-depth alternatives: fronto-parallel planes at these percentiles of the sample depths."""
     second_pass: bool = True
+    max_inconsistent_second: float = 0.5
+    """`max_inconsistent` for the second pass (the image is known to show sky by then)."""
+    mixed_superpixels: bool = True
+    """Second pass: superpixels with depth touching the confirmed sky may be partly sky (pixels more
+    than a pixel from any sample), with contrast-sensitive smoothness inside superpixels."""
+    edge_sigma: float = 10.0
+    """Second pass: colour difference (Lab units) scale of the contrast-sensitive smoothness."""
     """When the check rejects part of the candidate, cut again seeded by the confirmed sky only."""
     infinity_margin: float = 0.15
     """Sky must move at most this much more (fraction of pixels) under H∞ than under any finite plane."""
@@ -142,7 +155,14 @@ def sky_cut(image: NDArray[np.uint8], labels: NDArray[np.int32], depthless: NDAr
                  cv2.resize(known_sky.astype(np.uint8), dsize, interpolation=cv2.INTER_NEAREST) > 0)
     else:
         img, lab_s, smp, known = image, labels, sample_mask, known_sky
-    free = depthless[lab_s] & ~smp
+    allowed_sp = depthless.copy()
+    if known is not None and config.mixed_superpixels:
+        # Superpixels with depth that touch the confirmed sky may straddle the skyline (samples on
+        # the building side only): their pixels away from every sample may be sky too.
+        ring = cv2.dilate(known.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+        allowed_sp[np.unique(lab_s[ring])] = True
+        smp = cv2.dilate(smp.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+    free = allowed_sp[lab_s] & ~smp
     seeds = np.zeros_like(free)
     seeds[0] = free[0]
     if known is not None:
@@ -161,10 +181,18 @@ def sky_cut(image: NDArray[np.uint8], labels: NDArray[np.int32], depthless: NDAr
 
     g = maxflow.Graph[float]()
     nodes = g.add_grid_nodes(lab_s.shape)
+    inside_r = np.full(lab_s.shape[0:1] + (lab_s.shape[1] - 1,), config.smooth_inside)
+    inside_d = np.full((lab_s.shape[0] - 1, lab_s.shape[1]), config.smooth_inside)
+    if known is not None and config.mixed_superpixels:
+        # Contrast-sensitive inside superpixels: a strong colour edge (the skyline) is cheap to cut.
+        lab_img = cv2.cvtColor(img, cv2.COLOR_RGB2LAB).astype(np.float32)
+        two_s2 = 2.0 * config.edge_sigma ** 2
+        inside_r = inside_r * np.exp(-((lab_img[:, 1:] - lab_img[:, :-1]) ** 2).sum(-1) / two_s2)
+        inside_d = inside_d * np.exp(-((lab_img[1:] - lab_img[:-1]) ** 2).sum(-1) / two_s2)
     right = np.full(lab_s.shape, config.smooth_inside)
-    right[:, :-1] = np.where(lab_s[:, :-1] != lab_s[:, 1:], config.smooth_across, config.smooth_inside)
+    right[:, :-1] = np.where(lab_s[:, :-1] != lab_s[:, 1:], config.smooth_across, inside_r)
     down = np.full(lab_s.shape, config.smooth_inside)
-    down[:-1] = np.where(lab_s[:-1] != lab_s[1:], config.smooth_across, config.smooth_inside)
+    down[:-1] = np.where(lab_s[:-1] != lab_s[1:], config.smooth_across, inside_d)
     g.add_grid_edges(nodes, weights=right, structure=np.array([[0, 0, 0], [0, 0, 1], [0, 0, 0]]),
                      symmetric=True)
     g.add_grid_edges(nodes, weights=down, structure=np.array([[0, 0, 0], [0, 0, 0], [0, 1, 0]]),
@@ -181,7 +209,7 @@ def sky_cut(image: NDArray[np.uint8], labels: NDArray[np.int32], depthless: NDAr
         sky = np.isin(comp, top) & sky
     if scale < 1.0:
         sky = cv2.resize(sky.astype(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST) > 0
-    out: NDArray[np.bool_] = sky & depthless[labels] & ~sample_mask
+    out: NDArray[np.bool_] = sky & allowed_sp[labels] & ~sample_mask
     return out
 
 
@@ -316,11 +344,12 @@ def detect_sky(image: NDArray[np.uint8], sp: ImageSuperpixels, samples: ImageSam
         at_inf = infinity_warps(image, camera, neighbours)
         first = mask
         mask, moved_frac = reject_moving_components(image, first, at_inf, at_depths, config)
-        if config.second_pass and mask.any() and (first & ~mask).any():
+        if config.second_pass and mask.any():
             # Part of the candidate was rejected (often sky merged with a blank wall at the top):
             # cut again with the confirmed sky as the only seeds and colour model, check again.
             second = sky_cut(image, labels, depthless, sample_mask.reshape(h, w), config, known_sky=mask)
-            kept, _ = reject_moving_components(image, second, at_inf, at_depths, config)
+            relaxed = dataclasses.replace(config, max_inconsistent=config.max_inconsistent_second)
+            kept, _ = reject_moving_components(image, second, at_inf, at_depths, relaxed)
             mask = mask | kept
         if not mask.any():
             return ImageSky(False, f"{reason}, but the sky candidate ({100 * candidates:.1f} % of the image) "
