@@ -116,3 +116,28 @@ def test_a_blank_wall_that_moves_with_parallax_is_not_sky():
     res = detect_sky(img, sp, samples, Config(), camera=_camera(0.0), neighbours=[(other, _camera(1.0))])
     assert not res.ran and res.mask is None
     assert "not at infinity" in res.reason
+
+
+def test_second_pass_takes_sky_inside_superpixels_that_straddle_the_skyline():
+    """The skyline at y = 25 cuts through a row of 10-px superpixels that hold samples on the façade
+    side: the first cut cannot take their sky part, the second (after the check confirms sky) does."""
+    img, sp, samples, _ = street(with_sky=True)
+    truth = np.zeros(sp.labels.shape, bool)
+    truth[:25, 30:] = True
+    blue, facade = np.array(SKY_BLUE, np.uint8), np.array(FACADE, np.uint8)
+    img[20:30, 30:] = np.where(truth[20:30, 30:, None], blue, facade)
+    row = np.arange(sp.count) // 12
+    col = np.arange(sp.count) % 12
+    mixed = [int(s) for s in range(sp.count) if row[s] == 2 and col[s] >= 3]
+    extra = samples_in(sp, mixed, lambda s, x, y: 8.0, per_sp=100)
+    keep = extra.xy[:, 1] >= 26  # samples on the façade side only (the texture ends a pixel short)
+    for f in ("xy", "depth", "source", "point_id"):
+        setattr(samples, f, np.concatenate([getattr(samples, f), getattr(extra, f)[keep]]))
+    cams = (_camera(0.0), _camera(1.0))
+    first_only = detect_sky(img, sp, samples, Config(second_pass=False), camera=cams[0],
+                            neighbours=[(img, cams[1])])
+    both = detect_sky(img, sp, samples, Config(), camera=cams[0], neighbours=[(img, cams[1])])
+    assert first_only.ran and both.ran
+    assert first_only.mask[20:25, 30:].mean() < 0.1
+    assert both.mask[20:25, 30:].mean() > 0.8
+    assert both.mask[~truth].mean() < 0.01
