@@ -123,9 +123,13 @@ class RenderConfig:
     """One of the two synthesized without correspondence, the other not: the other's weight × this."""
     farther_factor: float = 1.5
     """Both synthesized: the farther one's weight × this."""
+    gl_pass_timings: bool = True
+    """GL: wait for the GPU after the warp and hole passes so that timings_ms are per pass (the blend
+    is always waited for: its samples query gives the hole fraction). False lets the CPU submit ahead
+    (measured in docs/renderer.md)."""
     poisson_levels: int = 8
     """Multigrid levels of the hole filling (coarsest level at most a few pixels)."""
-    poisson_iterations: int = 4
+    poisson_iterations: int = 2
     """Jacobi sweeps per level (the coarsest gets `poisson_coarse_iterations`)."""
     poisson_coarse_iterations: int = 16
     """Jacobi sweeps on the coarsest level."""
@@ -290,6 +294,12 @@ def _load_modes(backend: str) -> None:
             if e.name not in ("server.render.baselines",):
                 raise
             log.debug("no baselines package: only the 'ours' modes are available")
+
+
+def available_modes(backend: str = "gl") -> list[str]:
+    """Names of the modes `backend` can render (imports the mode modules first)."""
+    _load_modes(backend)
+    return sorted(m for m in MODES if mode_function(m, backend) is not None)
 
 
 def create_renderer(package: Package, backend: str = "gl", config: RenderConfig | None = None) -> Renderer:

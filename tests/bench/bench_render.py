@@ -1,6 +1,7 @@
 """Renderer speed on a real package, against a floor measured in the same run.
 
     .venv/bin/python tests/bench/bench_render.py /tmp/fountain-build [--frames 40] [--size 800x600]
+        [--no-pass-timings]
     .venv/bin/pytest -m bench tests/bench/bench_render.py      # same, asserting the bars
 
 Wall-clock times depend on what else runs on the machine; the process CPU times (all threads,
@@ -154,12 +155,12 @@ class Floor:
             return (time.perf_counter() - t0) * 1e3
 
 
-def run(package_path: str, frames: int, width: int, height: int) -> dict[str, Any]:
-    from server.render.engine import RenderRequest, create_renderer
+def run(package_path: str, frames: int, width: int, height: int, pass_timings: bool = True) -> dict[str, Any]:
+    from server.render.engine import RenderConfig, RenderRequest, create_renderer
 
     package = read_package(package_path)
     t0 = time.perf_counter()
-    renderer = create_renderer(package, backend="gl")
+    renderer = create_renderer(package, backend="gl", config=RenderConfig(gl_pass_timings=pass_timings))
     create_s = time.perf_counter() - t0
     floor = Floor(renderer)
     poses = path_poses(package, frames, width, height)
@@ -181,6 +182,7 @@ def run(package_path: str, frames: int, width: int, height: int) -> dict[str, An
     result = {
         "package": package_path,
         "size": f"{width}x{height}",
+        "gl_pass_timings": pass_timings,
         "frames": frames,
         "create_renderer_s": round(create_s, 2),
         "median_frame_ms_with_jpeg": round(statistics.median(totals), 1),
@@ -213,9 +215,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("package", nargs="?", default=DEFAULT_PACKAGE)
     ap.add_argument("--frames", type=int, default=40)
     ap.add_argument("--size", default="800x600")
+    ap.add_argument("--no-pass-timings", action="store_true", help="let the CPU submit ahead of the GPU")
     args = ap.parse_args(argv)
     w, h = (int(v) for v in args.size.split("x"))
-    print(json.dumps(run(args.package, args.frames, w, h), indent=1))
+    print(json.dumps(run(args.package, args.frames, w, h, not args.no_pass_timings), indent=1))
     return 0
 
 

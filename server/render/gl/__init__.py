@@ -15,7 +15,8 @@ import moderngl
 import numpy as np
 
 from server.render.engine import Frame, RendererState, RenderRequest, register_mode
-from server.render.reference import empty_frame, warp_selected
+from server.render.reference import empty_frame, image_geometry
+from server.render.reference.warp import WarpedImage, warp_image
 
 MAX_LAYERS = 4
 
@@ -27,10 +28,9 @@ def render_ours_gl(state: RendererState, request: RenderRequest, drop_synthesize
     cfg = state.config
     cam = request.camera
     W, H = cam.width, cam.height
-    cams, warped, timings = warp_selected(state, request, drop_synthesized)
-    cams, warped = cams[:MAX_LAYERS], warped[:MAX_LAYERS]
-    if not any(w.n_triangles for w in warped):
-        return empty_frame(request, "gl", cams, timings)
+    t_sel = time.perf_counter()
+    cams = state.select_cameras(cam, request.exclude)[:MAX_LAYERS]
+    timings = {"select": (time.perf_counter() - t_sel) * 1e3}
     targets = gl.targets(W, H)
     near = cfg.near_fraction * state.scene_depth
 
@@ -40,12 +40,19 @@ def render_ours_gl(state: RendererState, request: RenderRequest, drop_synthesize
     prog["near"].value = near
     prog["push"].value = cfg.matte_depth_push
     prog["photo"].value = 0
-    prog["labels"].value = 1
-    prog["ext"].value = 2
+    prog["matte"].value = 1
     ctx.enable(moderngl.DEPTH_TEST)
     ctx.disable(moderngl.BLEND | moderngl.CULL_FACE)
     ctx.depth_func = "<"
-    for k, (i, w) in enumerate(zip(cams, warped, strict=True)):
+    # the CPU warp of camera k+1 overlaps the rasterisation of camera k (llvmpipe rasterises a layer
+    # in its worker threads once the next framebuffer is bound)
+    warped: list[WarpedImage] = []
+    warp_cpu = 0.0
+    for k, i in enumerate(cams):
+        tw = time.perf_counter()
+        w = warp_image(image_geometry(state, i), cam, near, cfg.max_vertex_coord, drop_synthesized)
+        warp_cpu += time.perf_counter() - tw
+        warped.append(w)
         layer = targets.layers[k]
         layer.fbo.use()
         layer.fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
@@ -58,30 +65,39 @@ def render_ours_gl(state: RendererState, request: RenderRequest, drop_synthesize
         data[:, 2] = w.vertex_depth
         buf.dynamic.write(data.tobytes())
         tex.photo.use(0)
-        tex.labels.use(1)
-        tex.ext.use(2)
+        tex.matte.use(1)
         prog["src_size"].value = (float(tex.size[0]), float(tex.size[1]))
         buf.vao.render(moderngl.TRIANGLES)
-    ctx.finish()
+    if not any(w.n_triangles for w in warped):
+        timings["warp_cpu"] = warp_cpu * 1e3
+        return empty_frame(request, "gl", cams, timings)
+    if cfg.gl_pass_timings:
+        ctx.finish()
     t1 = time.perf_counter()
+    timings["warp_cpu"] = warp_cpu * 1e3
 
     M = cam.R.T @ np.linalg.inv(cam.K)
     centers = [state.package.images[i].camera.center - cam.center for i in cams]
     covered = gl.blend_pass.run(
         targets, len(cams), M, centers, cfg.blend_epsilon, cfg.unreliable_factor, cfg.farther_factor
     )
-    ctx.finish()
-    t2 = time.perf_counter()
+    t2 = time.perf_counter()  # (reading the samples query waited for the blend)
     hole_fraction = 1.0 - covered / float(W * H)
     holes_ran = covered < W * H
     if holes_ran:
         gl.poisson_pass.run(targets, cfg.poisson_iterations, cfg.poisson_coarse_iterations)
-        ctx.finish()
+        if cfg.gl_pass_timings:
+            ctx.finish()
     t3 = time.perf_counter()
     raw = targets.final_fbo.read(components=3, alignment=1)
     rgb = np.frombuffer(raw, np.uint8).reshape(H, W, 3)
     t4 = time.perf_counter()
-    timings.update(raster=(t1 - t0) * 1e3, blend=(t2 - t1) * 1e3, holes=(t3 - t2) * 1e3, read=(t4 - t3) * 1e3)
+    timings.update(
+        raster=(t1 - t0) * 1e3 - timings["warp_cpu"],
+        blend=(t2 - t1) * 1e3,
+        holes=(t3 - t2) * 1e3,
+        read=(t4 - t3) * 1e3,
+    )
     timings["warp"] = timings["warp_cpu"] + timings["raster"]
     stats: dict[str, Any] = {
         "timings_ms": timings,

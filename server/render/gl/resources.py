@@ -1,7 +1,7 @@
 """GPU resources of one renderer (one package): per-image textures and buffers, per-size targets.
 
 `GLResources` is `RendererState.gl`. Baseline modes may use `image_textures(i)` (photo, labels,
-matte-extension textures of input image i), `targets(width, height)` (`FrameTargets`) and the
+matte textures of input image i), `targets(width, height)` (`FrameTargets`) and the
 `blend_pass` / `poisson_pass` objects. Call everything with `gl_lock()` held (the engine does so
 around mode calls).
 """
@@ -36,12 +36,12 @@ class ImageTextures:
     """RGB8, linear filtering, clamp to edge; texel (x, y) = photo[y, x]."""
     labels: moderngl.Texture
     """R32I superpixel ids (texelFetch)."""
-    ext: moderngl.Texture
-    """RGBA32I soft-matte extension (texelFetch)."""
+    matte: moderngl.Texture
+    """RGBA32I (label, then up to 3 superpixels whose soft matte covers the pixel, −1 = none)."""
     size: tuple[int, int]
 
     def release(self) -> None:
-        for t in (self.photo, self.labels, self.ext):
+        for t in (self.photo, self.labels, self.matte):
             t.release()
 
 
@@ -89,13 +89,13 @@ class GLResources:
             tex.filter = (moderngl.LINEAR, moderngl.LINEAR)
             tex.repeat_x = tex.repeat_y = False
             lab = self.ctx.texture((W, H), 1, np.ascontiguousarray(im.labels, np.int32).tobytes(), dtype="i4")
-            ext = self.ctx.texture(
-                (W, H), 4, np.ascontiguousarray(image_geometry(self.state, index).ext).tobytes(), dtype="i4"
-            )
-            for t in (lab, ext):
+            geom = image_geometry(self.state, index)
+            matte_np = np.concatenate([np.asarray(im.labels, np.int32)[:, :, None], geom.ext], axis=2)
+            matte = self.ctx.texture((W, H), 4, np.ascontiguousarray(matte_np).tobytes(), dtype="i4")
+            for t in (lab, matte):
                 t.filter = (moderngl.NEAREST, moderngl.NEAREST)
                 t.repeat_x = t.repeat_y = False
-            self._textures[index] = ImageTextures(tex, lab, ext, (W, H))
+            self._textures[index] = ImageTextures(tex, lab, matte, (W, H))
         return self._textures[index]
 
     def image_buffers(self, index: int) -> ImageBuffers:

@@ -29,6 +29,8 @@ from proto.package import SP_FILLED, SP_HOLE, SP_UNUSABLE, PackageImage
 log = logging.getLogger(__name__)
 
 NO_LABEL = -1
+EXT_SLOTS = 3
+"""Soft-matte neighbours kept per source pixel (a pixel within 2 px of 4+ other superpixels is rare)."""
 
 
 @dataclass
@@ -59,7 +61,8 @@ class ImageGeometry:
     center_world: NDArray[np.float64]
     """(S, 3) centroid back-projected at the median depth (the superpixel's depth-test point)."""
     ext: NDArray[np.int32]
-    """(H, W, 4) per source pixel: up to 4 other superpixels whose soft matte covers it (−1 = none)."""
+    """(H, W, 3) per source pixel: up to 3 other superpixels whose soft matte covers it (−1 = none);
+    the GL backend packs (label, ext) into one RGBA32I texel."""
 
 
 @dataclass
@@ -212,11 +215,11 @@ def triangles_cover_matte(
 def matte_extension(
     labels: NDArray[np.int32], sp_depth: NDArray[np.float64], radius: int, tolerance: float
 ) -> NDArray[np.int32]:
-    """(H, W, 4): for each pixel, up to 4 superpixels s ≠ label whose region lies within `radius` px
+    """(H, W, EXT_SLOTS): for each pixel, up to 3 superpixels s ≠ label whose region lies within `radius` px
     (Euclidean) and whose median depth is within `tolerance` (relative) of the pixel's own superpixel's;
     −1 fills unused slots. Superpixels with depth 0 (unusable) neither extend nor are extended into."""
     H, W = labels.shape
-    out = np.full((H, W, 4), NO_LABEL, np.int32)
+    out = np.full((H, W, EXT_SLOTS), NO_LABEL, np.int32)
     if radius <= 0 or H == 0 or W == 0:
         return out
     S = len(sp_depth)
@@ -245,7 +248,7 @@ def matte_extension(
     dup[:, :, 1:] = cands[:, :, 1:] == cands[:, :, :-1]
     cands = np.where(dup, NO_LABEL, cands)
     cands = -np.sort(-cands, axis=2)
-    n = min(4, cands.shape[2])
+    n = min(EXT_SLOTS, cands.shape[2])
     out[:, :, :n] = cands[:, :, :n]
     return out
 

@@ -1,8 +1,7 @@
 #version 330
 // Pass 1: matte by label (+ soft extension into close-depth neighbours), constant depth per superpixel.
 uniform sampler2D photo;     // RGB8, linear, clamp to edge
-uniform isampler2D labels;   // R32I superpixel id per source pixel
-uniform isampler2D ext;      // RGBA32I up to 4 superpixels whose soft matte covers the pixel (-1 none)
+uniform isampler2D matte;    // RGBA32I (label, up to 3 superpixels whose soft matte covers the pixel, -1 none)
 uniform vec2 src_size;       // source photo (width, height)
 uniform float near;          // depth buffer stores 1 - near / z
 uniform float push;          // extension fragments are tested at z * (1 + push)
@@ -15,9 +14,9 @@ layout(location = 1) out float out_depth; // novel-view depth of the superpixel
 void main() {
     ivec2 t = clamp(ivec2(floor(v_uv + 0.5)), ivec2(0), ivec2(src_size) - 1);
     float z = v_z;
-    if (texelFetch(labels, t, 0).r != v_sp) {
-        ivec4 e = texelFetch(ext, t, 0);
-        if (e.x != v_sp && e.y != v_sp && e.z != v_sp && e.w != v_sp) discard;
+    ivec4 m = texelFetch(matte, t, 0);
+    if (m.x != v_sp) {
+        if (m.y != v_sp && m.z != v_sp && m.w != v_sp) discard;
         z *= 1.0 + push;
     }
     gl_FragDepth = 1.0 - near / z;
