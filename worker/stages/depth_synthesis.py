@@ -419,4 +419,4 @@ def _merge(config: Config, parts: list[tuple[ImageSynthesis, dict[str, float]]],
 def stage(config: Config) -> Stage:
     return Stage(name="depth_synthesis", config=config,
                  deps=("ingest", "calibrate", "depth_samples", "superpixels", "sky"),
-                 per_image=_per_image, merge=_merge, count=_count, version="1")
+                 per_image=_per_image, merge=_merge, count=_count, version="2")

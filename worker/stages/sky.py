@@ -385,4 +385,4 @@ def _merge(config: Config, parts: list[ImageSky], **_: Any) -> SkyResult:
 
 def stage(config: Config) -> Stage:
     return Stage(name="sky", config=config, deps=("ingest", "calibrate", "depth_samples", "superpixels"),
-                 per_image=_per_image, merge=_merge, count=_count, version="1")
+                 per_image=_per_image, merge=_merge, count=_count, version="2")
