@@ -15,6 +15,7 @@ import argparse
 import logging
 import os
 import secrets
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -58,6 +59,10 @@ def seed_scene(
     storage.create_job(rec)
     tasks.enqueue_job(rec["id"])
     return str(rec["id"])
+
+
+def _exit_on_signal(signum: int, frame: object) -> None:
+    raise SystemExit(0)
 
 
 def main(argv: list[str]) -> int:
@@ -131,6 +136,10 @@ def main(argv: list[str]) -> int:
             print(f"dev token: {dev_token}", flush=True)
             print(f"open: {url}/?token={dev_token}", flush=True)
         app = create_app(settings, tasks)
+        # uvicorn shuts down gracefully on SIGINT/SIGTERM, restores these handlers and re-raises the
+        # signal: exiting through SystemExit lets the `finally` below stop the embedded worker.
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, _exit_on_signal)
         uvicorn.run(app, host=args.host, port=args.port, log_level=args.log_level, ws="websockets-sansio")
     finally:
         reaper.stop()

@@ -1,0 +1,77 @@
+"""`ibr serve`: one command prints a working dev token; `--seed-scene` queues one build per scene."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import httpx
+import pytest
+
+from server.core.config import Settings
+from server.serve_cli import seed_scene
+from server.storage import Storage
+from tests.server.live import REPO_ROOT, free_port, stop, synth_scene, wait_for_port
+from worker.tasks import make_tasks
+
+
+@pytest.mark.slow
+def test_serve_without_tokens_prints_a_dev_token_that_works(tmp_path: Path) -> None:
+    port = free_port()
+    env = {k: v for k, v in os.environ.items() if k != "IBR_TOKENS"}
+    log = tmp_path / "serve.log"
+    with open(log, "wb") as out:
+        proc = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "proto.cli",
+                "serve",
+                "--port",
+                str(port),
+                "--storage",
+                str(tmp_path / "st"),
+                "--workers",
+                "1",
+            ],
+            cwd=REPO_ROOT,
+            env=env,
+            stdout=out,
+            stderr=subprocess.STDOUT,
+        )
+    try:
+        wait_for_port(port, 60, proc)
+        time.sleep(0.2)
+        lines = log.read_text().splitlines()
+        token = next(line.split(": ", 1)[1] for line in lines if line.startswith("dev token: "))
+        assert any(line == f"open: http://127.0.0.1:{port}/?token={token}" for line in lines)
+        url = f"http://127.0.0.1:{port}"
+        assert httpx.get(f"{url}/v1/datasets").status_code == 401
+        assert httpx.get(f"{url}/v1/datasets", headers={"Authorization": f"Bearer {token}"}).json() == []
+        children = [int(c) for c in Path(f"/proc/{proc.pid}/task/{proc.pid}/children").read_text().split()]
+        assert children, "the embedded worker runs as a child process"
+    finally:
+        stop(proc)
+    assert proc.returncode == 0
+    time.sleep(0.5)
+    for pid in children:  # the embedded worker stopped with the server
+        assert not Path(f"/proc/{pid}").exists() or "zombie" in Path(f"/proc/{pid}/status").read_text()
+
+
+def test_seed_scene_queues_one_build_per_scene(tmp_path: Path) -> None:
+    scene = synth_scene(tmp_path / "tiny")
+    settings = Settings(storage=tmp_path / "st")
+    tasks = make_tasks(settings)
+    storage = Storage(settings.storage)
+    first = seed_scene(storage, tasks, scene)
+    again = seed_scene(storage, tasks, scene)
+    assert first == again
+    rec = storage.get_job(first)
+    ps = storage.get_photoset(rec["photoset_id"])
+    assert ps["has_cameras"] and len(ps["files"]) == 6 and rec["options"]["name"] == "tiny"
+    assert len(storage.list_jobs()) == 1 and tasks.huey.pending_count() == 1
+    storage.update_job(first, lambda r: r.update(state="failed"))
+    assert seed_scene(storage, tasks, scene) != first  # a failed seed build is retried on the next start
