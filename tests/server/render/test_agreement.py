@@ -49,3 +49,36 @@ def test_backends_agree_at_other_sizes_and_with_leave_one_out(reference_renderer
         ref = reference_renderer.render(RenderRequest(camera=cam, exclude=exclude))
         gl = gl_renderer.render(RenderRequest(camera=cam, exclude=exclude))
         assert agreement(ref.rgb, gl.rgb) >= MIN_FRACTION
+
+
+@pytest.mark.slow
+def test_backends_agree_on_the_fountain_package():
+    """On a real package (built by `ibr build ../shared/datasets/fountain-P11/images /tmp/fountain-build`;
+    another path with IBR_TEST_FOUNTAIN_PACKAGE), between and at the photos, leave-one-out included."""
+    import os
+    from pathlib import Path
+
+    from proto.cameras import Camera, matrix_to_quat
+    from proto.package import read_package
+    from server.render.engine import create_renderer
+
+    path = Path(os.environ.get("IBR_TEST_FOUNTAIN_PACKAGE", "/tmp/fountain-build"))
+    if not (path / "manifest.json").exists():
+        pytest.skip(f"no fountain-P11 package at {path} (build it with `ibr build ... {path}`)")
+    package = read_package(path)
+    ref = create_renderer(package, backend="reference")
+    gl = create_renderer(package, backend="gl")
+    try:
+        for i, j, a, exclude in ((4, 5, 0.5, frozenset()), (1, 2, 0.3, frozenset()), (6, 6, 0.0, frozenset({6}))):
+            ci, cj = package.images[i].camera, package.images[j].camera
+            q1, q2 = matrix_to_quat(ci.R.T), matrix_to_quat(cj.R.T)
+            f = ci.K[0, 0] / 2
+            K = np.array([[f, 0, 199.5], [0, f, 149.5], [0, 0, 1.0]])
+            cam = Camera.from_pose(K, (1 - a) * ci.center + a * cj.center, (1 - a) * q1 + a * q2, 400, 300)
+            fr = ref.render(RenderRequest(camera=cam, exclude=exclude))
+            fg = gl.render(RenderRequest(camera=cam, exclude=exclude))
+            assert "error" not in fr.stats and "error" not in fg.stats
+            assert fr.stats["n_triangles"] > 10_000
+            assert agreement(fr.rgb, fg.rgb) >= MIN_FRACTION
+    finally:
+        gl.close()
