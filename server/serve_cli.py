@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import logging
 import os
+import re
 import secrets
 import signal
 import subprocess
@@ -59,6 +60,18 @@ def seed_scene(
     storage.create_job(rec)
     tasks.enqueue_job(rec["id"])
     return str(rec["id"])
+
+
+class RedactTokens(logging.Filter):
+    """Masks ``token=…`` in log lines (uvicorn logs websocket URLs with their query string)."""
+
+    _pattern = re.compile(r"(token=|ibr-token\.)[^&\s\"']+")
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        message = record.getMessage()
+        if "token" in message:
+            record.msg, record.args = self._pattern.sub(r"\1***", message), None
+        return True
 
 
 def _exit_on_signal(signum: int, frame: object) -> None:
@@ -140,7 +153,18 @@ def main(argv: list[str]) -> int:
         # signal: exiting through SystemExit lets the `finally` below stop the embedded worker.
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, _exit_on_signal)
-        uvicorn.run(app, host=args.host, port=args.port, log_level=args.log_level, ws="websockets-sansio")
+        redact = RedactTokens()
+        log_config = dict(uvicorn.config.LOGGING_CONFIG)
+        log_config["filters"] = {"redact": {"()": lambda: redact}}
+        log_config["handlers"] = {k: {**v, "filters": ["redact"]} for k, v in log_config["handlers"].items()}
+        uvicorn.run(
+            app,
+            host=args.host,
+            port=args.port,
+            log_level=args.log_level,
+            ws="websockets-sansio",
+            log_config=log_config,
+        )
     finally:
         reaper.stop()
         if child is not None:

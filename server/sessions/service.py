@@ -117,6 +117,9 @@ class RenderService:
         with self._lock:
             scene.users += 1
             scene.last_used = time.monotonic()
+            self._scenes[dataset_id] = scene
+            self._scenes.move_to_end(dataset_id)
+            self._evict()  # only after counting this user, so the new scene itself stays
         return scene
 
     async def _load(self, loop: asyncio.AbstractEventLoop, dataset_id: str) -> LoadedScene:
@@ -140,9 +143,6 @@ class RenderService:
             scene.nbytes / 1e6,
             self.backend,
         )
-        with self._lock:
-            self._scenes[dataset_id] = scene
-            self._evict()
         return scene
 
     def _make_renderer(self, package: Any) -> tuple[Any, list[str]]:

@@ -10,6 +10,8 @@ from pathlib import Path
 
 import httpx
 import pytest
+import websockets
+import websockets.sync.client
 
 from server.core.config import Settings
 from server.serve_cli import seed_scene
@@ -51,6 +53,14 @@ def test_serve_without_tokens_prints_a_dev_token_that_works(tmp_path: Path) -> N
         url = f"http://127.0.0.1:{port}"
         assert httpx.get(f"{url}/v1/datasets").status_code == 401
         assert httpx.get(f"{url}/v1/datasets", headers={"Authorization": f"Bearer {token}"}).json() == []
+        with websockets.sync.client.connect(
+            f"ws://127.0.0.1:{port}/v1/datasets/{'0' * 16}/session?token={token}", subprotocols=["ibr-v1"]
+        ) as ws:
+            with pytest.raises(websockets.ConnectionClosed):
+                ws.recv(timeout=10)
+        time.sleep(0.3)
+        logged = [line for line in log.read_text().splitlines() if token in line]
+        assert all(line.startswith(("dev token: ", "open: ")) for line in logged), logged
         children = [int(c) for c in Path(f"/proc/{proc.pid}/task/{proc.pid}/children").read_text().split()]
         assert children, "the embedded worker runs as a child process"
     finally:

@@ -6,6 +6,7 @@ import logging
 from typing import Any
 
 from fastapi import APIRouter, HTTPException, Request, Response, status
+from starlette.concurrency import run_in_threadpool
 from starlette.datastructures import UploadFile
 
 from proto.rest import Photoset
@@ -82,7 +83,7 @@ async def create_photoset(
             if not parts:
                 raise UploadError(422, "no 'files' parts in the multipart body")
             for part in parts:
-                await _run_sync(writer.add_file, part.filename or "upload", part.file)
+                await run_in_threadpool(writer.add_file, part.filename or "upload", part.file)
             meta = writer.publish(name)
         finally:
             await form.close()
@@ -95,12 +96,6 @@ async def create_photoset(
         raise
     log.info("photoset %s: %d photos, %d bytes", meta["id"], len(meta["files"]), meta["total_bytes"])
     return Photoset.model_validate(meta)
-
-
-async def _run_sync(fn, *args):  # type: ignore[no-untyped-def]
-    from starlette.concurrency import run_in_threadpool
-
-    return await run_in_threadpool(fn, *args)
 
 
 @router.get("", operation_id="list_photosets", response_model=list[Photoset])
