@@ -50,7 +50,6 @@ class Settings(BaseSettings):
     """Largest accepted upload (all files of one request), bytes."""
     max_upload_files: int = 500
     max_zip_entries: int = 2000
-    upload_chunk_bytes: int = 1024 * 1024
 
     # jobs
     job_lease_s: float = 30.0
@@ -74,7 +73,6 @@ class Settings(BaseSettings):
     max_sessions_per_token: int = 8
     max_width: int = 1920
     max_height: int = 1080
-    default_quality: int = 85
     moving_quality: int = 60
     """JPEG quality while the pose moves."""
     moving_scale: float = 0.5
