@@ -228,6 +228,8 @@ def score_views(
             wall_ms = (time.perf_counter() - t0) * 1e3
             cov, has_mask = covered_mask(frame)
             scores = score_image(frame.rgb, view.truth, cov).as_dict()
+            if not has_mask:  # the backend did not say what it covered: no covered-pixel scores
+                scores.update(psnr_covered=float("nan"), ssim_covered=float("nan"), coverage=float("nan"))
             row: dict[str, Any] = {
                 "view": view.name,
                 "index": view.index,
