@@ -154,3 +154,45 @@ def test_never_more_than_two_images_per_pixel():
     assert known.all()
     # only the two nearest (red at +0.1 and green at -0.1) contribute: blue stays 0 everywhere
     assert np.all(out[:, :, 2] < 1e-6) and np.all(out[:, :, 0] > 0.2) and np.all(out[:, :, 1] > 0.2)
+
+
+@pytest.mark.parametrize("backend", ["reference", "gl"])
+def test_degenerate_packages_give_finite_frames(scene_package, backend):
+    import dataclasses
+
+    from proto.package import SP_UNUSABLE, Package
+
+    cam = ss.novel_camera((0.1, 0.0, 0.2))
+    empty = Package(
+        root="",
+        manifest={},
+        images=[],
+        correspondences=np.zeros((0, 4), np.int32),
+        points=np.zeros((0, 3), np.float32),
+    )
+    im = scene_package.images[2]
+    S = im.n_superpixels
+    unusable = dataclasses.replace(im, sp_flags=np.full(S, SP_UNUSABLE, np.uint8))
+    # operators that blow up (1e30 gains): every vertex far out of range → superpixels dropped, not drawn
+    exploding = dataclasses.replace(im, operators=(im.operators * np.complex64(1e30)).astype(np.complex64))
+    for images in ([], [unusable], [exploding], [unusable, im]):
+        pkg = (
+            empty
+            if not images
+            else Package(
+                root="",
+                manifest={},
+                images=images,
+                correspondences=empty.correspondences,
+                points=empty.points,
+            )
+        )
+        r = create_renderer(pkg, backend=backend)
+        f = r.render(RenderRequest(camera=cam))
+        r.close()
+        assert "error" not in f.stats, f.stats.get("error")
+        assert f.rgb.shape == (120, 160, 3) and np.isfinite(f.stats["hole_fraction"])
+        if len(images) < 2:
+            assert f.stats["n_triangles"] == 0 and not f.rgb.any()
+        else:
+            assert f.stats["hole_fraction"] < 0.01  # the good image alone covers the view (but disocclusions)
