@@ -69,7 +69,11 @@ def test_backends_agree_on_the_fountain_package():
     ref = create_renderer(package, backend="reference")
     gl = create_renderer(package, backend="gl")
     try:
-        for i, j, a, exclude in ((4, 5, 0.5, frozenset()), (1, 2, 0.3, frozenset()), (6, 6, 0.0, frozenset({6}))):
+        for i, j, a, exclude in (
+            (4, 5, 0.5, frozenset()),
+            (1, 2, 0.3, frozenset()),
+            (6, 6, 0.0, frozenset({6})),
+        ):
             ci, cj = package.images[i].camera, package.images[j].camera
             q1, q2 = matrix_to_quat(ci.R.T), matrix_to_quat(cj.R.T)
             f = ci.K[0, 0] / 2
