@@ -196,3 +196,38 @@ def test_degenerate_packages_give_finite_frames(scene_package, backend):
             assert f.stats["n_triangles"] == 0 and not f.rgb.any()
         else:
             assert f.stats["hole_fraction"] < 0.01  # the good image alone covers the view (but disocclusions)
+
+
+def test_blend_weights_are_a_partition_of_unity_over_at_most_two_images():
+    from hypothesis import given, settings
+    from hypothesis import strategies as st
+
+    finite_or_inf = st.one_of(st.floats(0.0, 3.2), st.just(np.inf))
+
+    @settings(max_examples=300, deadline=None)
+    @given(
+        st.lists(finite_or_inf, min_size=1, max_size=4),
+        st.lists(st.booleans(), min_size=8, max_size=8),
+        st.lists(st.floats(0.1, 100.0), min_size=4, max_size=4),
+    )
+    def check(pens, flags, depths):
+        k = len(pens)
+        pen = np.array(pens, float).reshape(1, 1, k)
+        synth = np.array(flags[:k]).reshape(1, 1, k)
+        corr = np.array(flags[4 : 4 + k]).reshape(1, 1, k)
+        depth = np.array(depths[:k]).reshape(1, 1, k)
+        idx, w = blend_weights(pen, depth, synth, corr, RenderConfig())
+        assert np.all(np.isfinite(w)) and np.all(w >= 0)
+        n_finite = int(np.isfinite(pen).sum())
+        if n_finite == 0:
+            assert w.sum() == 0
+            return
+        assert w.sum() == pytest.approx(1.0)
+        assert np.isfinite(pen[0, 0, idx[0, 0, 0]])  # the first chosen is a covering image
+        if n_finite == 1:
+            assert w[0, 0, 1] == 0.0
+        order = np.sort(pen[0, 0])
+        if n_finite >= 3 and order[1] == order[2] and order[0] < order[1]:
+            assert w[0, 0, 1] == 0.0  # the second ties the third: faded out, no pop when they swap
+
+    check()
