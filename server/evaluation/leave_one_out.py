@@ -12,7 +12,10 @@ similarity aligning the capture cameras' centres (ground truth → package; the 
 was built with those cameras), rendered at the ground-truth size with nothing excluded, and grouped by
 OUT/scene.json's view kind ("on_path", "off_path").
 
-Scores: server.evaluation.metrics (PSNR/SSIM over all pixels and over covered pixels, coverage).
+Scores: server.evaluation.metrics (PSNR/SSIM over all pixels and over covered pixels, coverage), and
+psnr_common/ssim_common: every mode on the pixels that all compared modes covered in that view (the
+same pixels for everyone, so quality is compared independently of coverage; common_fraction says how
+many pixels that is).
 Timing: `frame_ms_median_800x600` is the median total render time (the engine's timings_ms.total) at
 800×600 over a few views, after one warm-up frame per mode; the report says which backend (and, for
 modes that run CPU code on the GL backend, which implementation) produced it.
@@ -37,12 +40,21 @@ from numpy.typing import NDArray
 
 from proto.cameras import Camera, load_cameras_json
 from proto.package import Package
-from server.evaluation.metrics import mean_scores, score_image
+from server.evaluation.metrics import mean_scores, psnr, score_image, ssim
 from server.render.engine import Frame, Renderer, RenderRequest, create_renderer
 
 log = logging.getLogger(__name__)
 
-SCORE_KEYS = ("psnr", "ssim", "psnr_covered", "ssim_covered", "coverage")
+SCORE_KEYS = (
+    "psnr",
+    "ssim",
+    "psnr_covered",
+    "ssim_covered",
+    "coverage",
+    "psnr_common",
+    "ssim_common",
+    "common_fraction",
+)
 TIMING_SIZE = (800, 600)
 
 
@@ -222,6 +234,8 @@ def score_views(
         view = fit_view(view, options.max_side)
         renderer = renderer_for(view)
         panels: list[tuple[str, NDArray[np.uint8]]] = [("ground truth", view.truth)]
+        view_rows: list[dict[str, Any]] = []
+        masks: list[NDArray[np.bool_]] = []
         for mode in modes:
             t0 = time.perf_counter()
             frame = renderer.render(RenderRequest(camera=view.camera, mode=mode, exclude=view.exclude))
@@ -244,8 +258,10 @@ def score_views(
             if "error" in frame.stats:
                 row["error"] = str(frame.stats["error"])
                 log.warning("%s / %s: %s", view.name, mode, row["error"])
-            rows.append(row)
+            view_rows.append(row)
             panels.append((mode, frame.rgb))
+            if has_mask:
+                masks.append(cov)
             log.info(
                 "%s %-12s psnr %.2f ssim %.3f coverage %.3f (%.0f ms)",
                 view.name,
@@ -255,9 +271,29 @@ def score_views(
                 scores["coverage"],
                 wall_ms,
             )
+        add_common_scores(view_rows, [p[1] for p in panels[1:]], view.truth, masks)
+        rows += view_rows
         if options.images_dir is not None:
             write_side_by_side(Path(options.images_dir) / f"{view.kind}-{Path(view.name).stem}.png", panels)
     return rows
+
+
+def add_common_scores(
+    rows: list[dict[str, Any]],
+    images: list[NDArray[np.uint8]],
+    truth: NDArray[np.uint8],
+    masks: list[NDArray[np.bool_]],
+) -> None:
+    """psnr_common / ssim_common: every mode scored on the pixels that all modes with a mask covered
+    (the same pixels for everyone: compares quality independently of coverage)."""
+    common = np.logical_and.reduce(masks) if masks else None
+    for row, img in zip(rows, images, strict=True):
+        if common is None or not common.any():
+            row["psnr_common"] = row["ssim_common"] = float("nan")
+        else:
+            row["psnr_common"] = psnr(img, truth, common)
+            row["ssim_common"] = ssim(img, truth, common)
+        row["common_fraction"] = float(common.mean()) if common is not None else float("nan")
 
 
 def time_modes(

@@ -20,6 +20,7 @@ COLUMNS = (
     ("psnr_covered", "PSNR cov.", 2),
     ("ssim_covered", "SSIM cov.", 4),
     ("coverage", "coverage", 3),
+    ("ssim_common", "SSIM common", 4),
 )
 
 

@@ -71,6 +71,14 @@ def test_frame_time_is_measured_at_800x600_and_names_the_backend(two_planes):
     assert out["nearest"]["frame_ms_backend"] == "reference"
 
 
+def test_common_pixel_scores_use_the_same_pixels_for_every_mode(report):
+    for view in {r["view"] for r in report["rows"]}:
+        rows = [r for r in report["rows"] if r["view"] == view]
+        fractions = {round(r["common_fraction"], 9) for r in rows}
+        assert len(fractions) == 1 and 0 < fractions.pop() <= min(r["coverage"] for r in rows)
+        assert all(np.isfinite(r["ssim_common"]) for r in rows)
+
+
 def test_leave_one_out_really_leaves_the_photo_out(report):
     for row in report["rows"]:
         assert row["index"] not in row["cameras_used"]
