@@ -275,6 +275,7 @@ class JobRunner:
             for st in pipe.stages:
                 parts_s = 0.0
                 if st.per_image is not None:
+                    pipe.progress(st.name, 0.0)  # the record names this stage while its parts run
                     t0 = time.perf_counter()
                     self._run_parts(jid, owner, pipe, st.name)
                     parts_s = time.perf_counter() - t0
