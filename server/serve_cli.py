@@ -19,6 +19,7 @@ import secrets
 import signal
 import subprocess
 import sys
+import threading
 from pathlib import Path
 from typing import Any
 
@@ -60,6 +61,46 @@ def seed_scene(
     storage.create_job(rec)
     tasks.enqueue_job(rec["id"])
     return str(rec["id"])
+
+
+class EmbeddedWorker:
+    """The `ibr worker` child of `ibr serve`, restarted if it dies (a crash in a native library must
+    not leave the queue without a consumer; the reaper then resumes the job it was running)."""
+
+    def __init__(self, threads: int, env: dict[str, str], check_s: float = 2.0) -> None:
+        self.cmd = [
+            sys.executable,
+            "-m",
+            "proto.cli",
+            "worker",
+            "--workers",
+            str(threads),
+            "--parent-pid",
+            str(os.getpid()),
+        ]
+        self.env = env
+        self._stopping = threading.Event()
+        self.proc = subprocess.Popen(self.cmd, env=env)
+        self._watch = threading.Thread(
+            target=self._supervise, args=(check_s,), daemon=True, name="ibr-worker-supervisor"
+        )
+        self._watch.start()
+
+    def _supervise(self, check_s: float) -> None:
+        while not self._stopping.wait(check_s):
+            code = self.proc.poll()
+            if code is not None and not self._stopping.is_set():
+                log.warning("embedded worker exited with %s; restarting it", code)
+                self.proc = subprocess.Popen(self.cmd, env=self.env)
+
+    def stop(self) -> None:
+        self._stopping.set()
+        self.proc.terminate()
+        try:
+            self.proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait(timeout=5)
 
 
 class RedactTokens(logging.Filter):
@@ -123,21 +164,7 @@ def main(argv: list[str]) -> int:
     env = dict(os.environ, IBR_STORAGE=str(storage.root), IBR_RENDER_BACKEND=settings.render_backend)
     if settings.queue_url:
         env["IBR_QUEUE_URL"] = settings.queue_url
-    child = None
-    if settings.embedded_workers > 0:
-        child = subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "proto.cli",
-                "worker",
-                "--workers",
-                str(settings.embedded_workers),
-                "--parent-pid",
-                str(os.getpid()),
-            ],
-            env=env,
-        )
+    worker = EmbeddedWorker(settings.embedded_workers, env) if settings.embedded_workers > 0 else None
     reaper = tasks.reaper().start()
     try:
         if args.seed_scene is not None:
@@ -167,10 +194,6 @@ def main(argv: list[str]) -> int:
         )
     finally:
         reaper.stop()
-        if child is not None:
-            child.terminate()
-            try:
-                child.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                child.kill()
+        if worker is not None:
+            worker.stop()
     return 0

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -18,6 +19,19 @@ from server.serve_cli import seed_scene
 from server.storage import Storage
 from tests.server.live import REPO_ROOT, free_port, stop, synth_scene, wait_for_port
 from worker.tasks import make_tasks
+
+
+def _children(pid: int) -> list[int]:
+    """Live child processes of `pid` (any thread), from /proc."""
+    out = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid and fields[0] != "Z":
+            out.append(int(stat.parent.name))
+    return out
 
 
 @pytest.mark.slow
@@ -61,8 +75,17 @@ def test_serve_without_tokens_prints_a_dev_token_that_works(tmp_path: Path) -> N
         time.sleep(0.3)
         logged = [line for line in log.read_text().splitlines() if token in line]
         assert all(line.startswith(("dev token: ", "open: ")) for line in logged), logged
-        children = [int(c) for c in Path(f"/proc/{proc.pid}/task/{proc.pid}/children").read_text().split()]
+        children = _children(proc.pid)
         assert children, "the embedded worker runs as a child process"
+        os.kill(children[0], signal.SIGKILL)  # a crashed worker is replaced
+        deadline = time.monotonic() + 15
+        replaced: list[int] = []
+        while time.monotonic() < deadline and not replaced:
+            time.sleep(0.5)
+            now = _children(proc.pid)
+            replaced = [c for c in now if c not in children]
+        assert replaced, "the embedded worker was not restarted"
+        children += replaced
     finally:
         stop(proc)
     assert proc.returncode == 0
