@@ -32,23 +32,26 @@ def _fmt(v: Any, digits: int, best: bool) -> str:
 
 
 def table(entries: dict[str, dict[str, Any]], timing: dict[str, Any] | None = None) -> list[str]:
-    """Markdown rows for {mode: means}; bold marks the best mode per column."""
-    head = "| mode | " + " | ".join(c[1] for c in COLUMNS) + (" | ms/frame 800×600 |" if timing else " |")
-    lines = [head, "|" + "---|" * (len(COLUMNS) + 1 + (1 if timing else 0))]
+    """Markdown rows for {mode: means}; bold marks the best mode per column; columns no mode has are
+    left out."""
+
+    def finite(v: Any) -> bool:
+        return isinstance(v, (int, float)) and math.isfinite(v)
+
+    cols = [c for c in COLUMNS if any(finite(m.get(c[0])) for m in entries.values())]
+    head = "| mode | " + " | ".join(c[1] for c in cols) + (" | ms/frame 800×600 |" if timing else " |")
+    lines = [head, "|" + "---|" * (len(cols) + 1 + (1 if timing else 0))]
     best = {}
-    for key, _, _ in COLUMNS:
-        vals = [m.get(key) for m in entries.values() if isinstance(m.get(key), (int, float))]
-        vals = [v for v in vals if math.isfinite(v)]
+    for key, _, _ in cols:
+        vals = [m[key] for m in entries.values() if finite(m.get(key))]
         best[key] = max(vals) if vals else None
     for mode, m in entries.items():
-        cells = [_fmt(m.get(k), d, m.get(k) == best[k]) for k, _, d in COLUMNS]
+        cells = [_fmt(m.get(k), d, m.get(k) == best[k]) for k, _, d in cols]
         row = f"| {mode} | " + " | ".join(cells)
         if timing:
             t = timing.get(mode, {})
             ms = t.get("frame_ms_median_800x600")
-            row += (
-                f" | {ms:.0f} ({t.get('frame_ms_backend', '?')})" if isinstance(ms, (int, float)) else " | —"
-            )
+            row += f" | {ms:.0f} ({t.get('frame_ms_backend', '?')})" if finite(ms) else " | —"
         lines.append(row + " |")
     return lines
 
