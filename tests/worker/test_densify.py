@@ -180,3 +180,91 @@ def test_synthetic_street_depth_matches_ground_truth(tmp_path) -> None:
     assert np.median(r) <= 0.02
     assert (r > 0.10).mean() <= 0.03, f"{(r > 0.10).mean():.1%} of MVS samples are > 10 % off"
     assert tree_cover and max(tree_cover) <= 0.20
+
+
+def street_scene(n_views: int = 5) -> tuple[Ingested, Calibration, list[np.ndarray]]:
+    """Level cameras 1.6 m above a textured ground (y = 1.6, OpenCV axes: y down) with a textured wall
+    at z = 8: the ground below the horizon is strongly slanted in every view."""
+    K = np.array([[F, 0, (W - 1) / 2], [0, F, (H - 1) / 2], [0, 0, 1]])
+    cams = [Camera(K=K, R=np.eye(3), t=-np.array([x, 0.0, 0.0]), width=W, height=H)
+            for x in np.linspace(-0.6, 0.6, n_views)]
+    tex = noise_texture(1)
+    images, depths = [], []
+    u, v = np.meshgrid(np.arange(W, dtype=np.float64), np.arange(H, dtype=np.float64))
+    for cam in cams:
+        rays = cam.pixel_rays(np.column_stack([u.ravel(), v.ravel()]))
+        c = cam.center
+        with np.errstate(divide="ignore", invalid="ignore"):
+            lam_g = np.where(rays[:, 1] > 1e-9, (1.6 - c[1]) / rays[:, 1], np.inf)
+        lam_w = (8.0 - c[2]) / rays[:, 2]
+        ground = lam_g < lam_w
+        lam = np.where(ground, lam_g, lam_w)
+        X = c + lam[:, None] * rays
+        # ground texture over (x, z) at 40 texels/m, wall over (x, y) at 40 texels/m
+        mx = np.where(ground, X[:, 0] * 40 + 240, X[:, 0] * 40 + 240).reshape(H, W).astype(np.float32)
+        my = np.where(ground, X[:, 2] * 40, X[:, 1] * 40 + 200).reshape(H, W).astype(np.float32)
+        img = cv2.remap(tex, mx % 480, my % 400, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
+        images.append(img)
+        depths.append(cam.world_to_camera(X)[:, 2].reshape(H, W).astype(np.float32))
+    rng = np.random.default_rng(0)  # sparse cloud: wall points only (SIFT finds few on the ground)
+    pts = np.column_stack([rng.uniform(-3, 3, 300), rng.uniform(-2, 1.5, 300), np.full(300, 8.0)])
+    pts = np.vstack([pts, [[0.0, 1.6, 3.5], [0.5, 1.6, 6.0]]])
+    obs = []
+    for c in cams:
+        uv, z = c.project(pts)
+        ok = np.isfinite(uv).all(1) & (uv[:, 0] >= 0) & (uv[:, 0] < W) & (uv[:, 1] >= 0) & (uv[:, 1] < H)
+        obs.append((np.nonzero(ok)[0].astype(np.int64), uv[ok]))
+    calib = Calibration(cameras=list(cams), points=pts, colors=np.zeros((len(pts), 3), np.uint8),
+                        observations=obs)
+    ing = Ingested(names=[f"{i}.png" for i in range(n_views)], images=images,
+                   original_paths=[""] * n_views, original_sizes=[(W, H)] * n_views)
+    return ing, calib, depths
+
+
+@pytest.mark.slow
+def test_ground_parallel_sweep_recovers_the_slanted_ground() -> None:
+    """Fronto-parallel planes alone match little of a ground seen from standing height; sweeping planes
+    parallel to the fitted ground covers most of it, accurately."""
+    ing, calib, depths = street_scene()
+    v = np.arange(H)[:, None] * np.ones(W)
+    ground = (v > (H - 1) / 2 + F * 1.6 / 8.0 + 4) & (v < H - 8)  # below the wall's foot
+    ground[:, :8] = ground[:, -8:] = False
+    cover = {}
+    for planes in (0, 32):
+        out = run_all(densify.Config(ground_planes=planes, use_cuda=False), ing, calib)
+        d, gt = out.depth[2], depths[2]
+        m = ground & (d > 0)
+        cover[planes] = m.sum() / ground.sum()
+        if planes:
+            rel = np.abs(d[m] - gt[m]) / gt[m]
+            assert np.median(rel) < 0.01
+            assert (rel > 0.1).mean() < 0.03
+    assert cover[32] >= 0.3
+    assert cover[32] >= 2 * cover[0], cover
+
+
+def test_fit_ground_finds_the_floor_among_walls() -> None:
+    rng = np.random.default_rng(3)
+    floor = np.column_stack([rng.uniform(-3, 3, 400), np.full(400, 1.5), rng.uniform(3, 9, 400)])
+    wall = np.column_stack([rng.uniform(-3, 3, 3000), rng.uniform(-8, 1.5, 3000), np.full(3000, 9.0)])
+    side = np.column_stack([np.full(1000, 2.0), rng.uniform(-3, 1.5, 1000), rng.uniform(3, 9, 1000)])
+    tilt = np.radians(2.0)  # cameras' up guess 2° off
+    up = np.array([0.0, -np.cos(tilt), np.sin(tilt)])
+    fit = densify.fit_ground(np.vstack([floor, wall, side]), up, 5.0, 100)
+    assert fit is not None
+    n, c = fit
+    assert np.degrees(np.arccos(min(1.0, n @ np.array([0.0, 1.0, 0.0])))) < 0.5
+    assert abs(c - 1.5) < 0.02
+
+
+def test_depth_lookup_is_exact_on_a_slanted_plane() -> None:
+    """Inverse depth is affine in the pixel coordinates on any plane: bilinear lookup in inverse depth
+    reproduces it at sub-pixel positions, where nearest-pixel lookup is off by the per-pixel slant."""
+    v, u = np.mgrid[0:50, 0:60].astype(np.float64)
+    inv = 0.05 + 0.004 * v + 0.0005 * u  # depth changes ~5–8 % per row
+    depth = (1 / inv).astype(np.float32)
+    uv = np.array([[10.5, 20.5], [3.25, 40.75], [59.0, 49.0], [-3.0, 5.0]])
+    got = densify.lookup_depth(depth, uv)
+    want = 1 / (0.05 + 0.004 * uv[:, 1] + 0.0005 * uv[:, 0])
+    assert np.allclose(got[:3], want[:3], rtol=1e-5)
+    assert got[3] == 0

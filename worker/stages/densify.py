@@ -74,6 +74,20 @@ class Config:
     discontinuity_radius: int = 5
     """Pixels (at the cost resolution) dropped either side of a discontinuity. Half a window (3) leaves
     ~3.5 % of samples > 10 % off on the synthetic street (fattened foreground); 5 gives ~2.5 %."""
+    ground_planes: int = 32
+    """Extra sweep with planes parallel to the ground (0 = off): the ground seen from a standing camera
+    is so slanted that a fronto-parallel 7×7 window shears by ~1 px per row at half resolution and
+    matches nowhere (Gallup et al. 2007, multi-direction plane sweep). The ground plane is fitted to the
+    few ground pixels the fronto-parallel sweep does match (`fit_ground`; the SfM cloud has almost no
+    ground points: SIFT fails there too), with its normal within `ground_max_tilt_deg` of the cameras'
+    mean up direction; planes are uniform in inverse distance within ±`ground_range` of its distance."""
+    ground_range: float = 0.15
+    """Relative half-range of the ground-parallel planes' distances around the fitted ground."""
+    ground_max_tilt_deg: float = 5.0
+    """Largest angle between the fitted ground normal and the cameras' mean up direction."""
+    ground_min_points: int = 100
+    """Confident fronto-parallel pixels (cost resolution) the ground plane must explain, else no ground
+    sweep."""
     min_consistent: int = 2
     """Geometric consistency: neighbours that must agree for a pixel to be kept."""
     consistency_tol: float = 0.01
@@ -135,6 +149,66 @@ def depth_range(i: int, calib: Calibration, margin: float) -> tuple[float, float
     return float(near) * (1 - margin), float(far) * (1 + margin)
 
 
+def camera_up(calib: Calibration) -> NDArray[np.float64] | None:
+    """World up direction guessed from the cameras: minus the mean of their image-down (y) axes."""
+    cams = [c for c in calib.cameras if c is not None]
+    if not cams:
+        return None
+    up = -np.mean([c.R[1] for c in cams], axis=0)
+    norm = float(np.linalg.norm(up))
+    return up / norm if norm > 1e-9 else None
+
+
+def fit_ground(points: NDArray[np.float64], up: NDArray[np.float64], max_tilt_deg: float,
+               min_points: int, bin_width: float = 0.02) -> tuple[NDArray[np.float64], float] | None:
+    """Ground plane n·x = c (c > 0: distance below the camera, n pointing away from it) through the
+    most points of `points` ((N, 3) in camera coordinates, here the fronto-parallel sweep's confident
+    pixels): for normals tilted from `up` (camera coordinates) by up to `max_tilt_deg` (a grid over
+    pitch and roll), the densest bin of log(n·x) over points below the camera (bins `bin_width` wide,
+    ~2 % of the distance); vertical surfaces spread along n·x, the ground piles up in one bin. Refined
+    by least squares on the bin's points. None when the best bin holds fewer than `min_points`."""
+    X = np.asarray(points, np.float64).reshape(-1, 3)
+    if len(X) < min_points or min_points < 3:
+        return None
+    down = -np.asarray(up, np.float64) / max(float(np.linalg.norm(up)), 1e-12)
+    # tangent axes: roll about the camera z axis' projection, pitch about the camera x axis
+    ax = np.cross(down, [0.0, 0.0, 1.0])
+    ax = ax / np.linalg.norm(ax) if np.linalg.norm(ax) > 1e-6 else np.array([1.0, 0.0, 0.0])
+    ay = np.cross(down, ax)
+    tilt = math.radians(max_tilt_deg)
+    pitch = np.linspace(-tilt, tilt, max(3, 2 * round(max_tilt_deg / 2.0) + 1))
+    roll = np.linspace(-tilt / 2, tilt / 2, max(3, 2 * round(max_tilt_deg / 5.0) + 1))
+    P, Q = np.meshgrid(pitch, roll, indexing="ij")
+    normals = (down[None] + np.tan(P.reshape(-1))[:, None] * ay + np.tan(Q.reshape(-1))[:, None] * ax)
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    c = X @ normals.T  # (N, normals)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        bins = np.floor(np.log(np.where(c > 0, c, np.nan)) / bin_width)
+    best_count, best = 0, None
+    for k in range(len(normals)):
+        b = bins[:, k]
+        b = b[np.isfinite(b)].astype(np.int64)
+        if len(b) == 0:
+            continue
+        lo = int(b.min())
+        counts = np.bincount(b - lo)
+        i = int(np.argmax(counts))
+        if counts[i] > best_count:
+            best_count, best = int(counts[i]), (k, float(np.exp((i + lo + 0.5) * bin_width)))
+    if best is None or best_count < min_points:
+        return None
+    k, c0 = best
+    n = normals[k]
+    sel = X[np.abs(X @ n - c0) <= bin_width * c0]
+    if len(sel) >= 3:  # least-squares refinement, kept within the tilt limit
+        mean = sel.mean(0)
+        nn = np.linalg.svd(sel - mean, full_matrices=False)[2][-1]
+        nn = nn * (1.0 if nn @ down >= 0 else -1.0)
+        if nn @ down >= math.cos(tilt) and nn @ mean > 0:
+            n, c0 = nn, float(nn @ mean)
+    return n, c0
+
+
 # --- plane sweep ------------------------------------------------------------------------------
 
 
@@ -145,11 +219,13 @@ def _gray(rgb: NDArray[np.uint8], size: tuple[int, int]) -> F32:
     return g
 
 
-def plane_homography(ref: Camera, src: Camera, depth: float) -> NDArray[np.float64]:
-    """Homography mapping reference pixels to source pixels for the plane z_ref = depth."""
+def plane_homography(ref: Camera, src: Camera, depth: float,
+                     normal: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
+    """Homography mapping reference pixels to source pixels for the plane n·x_ref = depth (reference
+    camera coordinates; n defaults to (0, 0, 1): the fronto-parallel plane z_ref = depth)."""
     R_rel = src.R @ ref.R.T
     t_rel = src.t - R_rel @ ref.t
-    n = np.array([0.0, 0.0, 1.0])
+    n = np.array([0.0, 0.0, 1.0]) if normal is None else np.asarray(normal, np.float64)
     return src.K @ (R_rel + np.outer(t_rel, n) / depth) @ np.linalg.inv(ref.K)
 
 
@@ -167,42 +243,32 @@ def top_k_mean(values: F32, k: int) -> F32:
     return values[:k].mean(0)
 
 
-def plane_sweep(ref_img: F32, ref: Camera, srcs: list[tuple[F32, Camera]], near: float, far: float,
-                config: Config) -> tuple[F32, F32]:
-    """Plane-sweep stereo of one reference view → ((h, w) depth (0 = none), (h, w) best score).
-
-    `ref_img` is grey in [0, 1]; source images are grey shifted to [1, 2] (ZNCC ignores the offset and
-    the warp's zero border then marks pixels that fall outside the source view).
-    """
+def _sweep(ref_img: F32, mI: F32, varI: F32, ref: Camera, srcs: list[tuple[F32, Camera]],
+           inv: NDArray[np.float64], normal: NDArray[np.float64] | None, row0: int,
+           config: Config) -> tuple[F32, F32, NDArray[np.bool_]]:
+    """Sweep the planes n·x_ref = 1/inv[p] over reference rows [row0, h) → (best aggregated ZNCC,
+    sub-plane refined inverse plane distance, winner not at the first/last plane), each (h − row0, w)."""
     h, w = ref_img.shape
+    ref_img, mI, varI = ref_img[row0:], mI[row0:], varI[row0:]
+    hc = h - row0
     win = (config.window, config.window)
     box = lambda a: cv2.boxFilter(a, cv2.CV_32F, win, borderType=cv2.BORDER_REFLECT)  # noqa: E731
-    mI = box(ref_img)
-    varI = np.maximum(box(ref_img * ref_img) - mI * mI, 0)
-    textured = varI >= config.min_texture**2
-    if config.texture_margin > 0:
-        # a window only partly textured matches at the depth of its textured part: a blank wall beside a
-        # pole inherits the pole's depth, with no discontinuity to reveal it (the wall has no depth);
-        # so pixels within `texture_margin` of a textureless window are dropped too
-        r = config.texture_margin
-        blank = (~textured).astype(np.uint8)
-        textured &= cv2.dilate(blank, np.ones((2 * r + 1, 2 * r + 1), np.uint8)) == 0
-    inv = np.linspace(1.0 / near, 1.0 / far, config.num_planes)
+    shift = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, float(row0)], [0.0, 0.0, 1.0]])  # crop → full rows
     # running winner-take-all (no cost volume): best score, its plane, and the scores of the planes
     # either side of it for the parabola refinement
-    score = np.full((h, w), -np.inf, np.float32)
-    best = np.zeros((h, w), np.int32)
-    s0 = np.full((h, w), -1.0, np.float32)
-    s2 = np.full((h, w), -1.0, np.float32)
-    prev = np.full((h, w), -1.0, np.float32)
+    score = np.full((hc, w), -np.inf, np.float32)
+    best = np.zeros((hc, w), np.int32)
+    s0 = np.full((hc, w), -1.0, np.float32)
+    s2 = np.full((hc, w), -1.0, np.float32)
+    prev = np.full((hc, w), -1.0, np.float32)
     k = min(config.best_k, len(srcs))
-    costs = np.empty((len(srcs), h, w), np.float32)
+    costs = np.empty((len(srcs), hc, w), np.float32)
     flags = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
     for p, invd in enumerate(inv):
         for s, (img, cam) in enumerate(srcs):
-            H = plane_homography(ref, cam, 1.0 / invd)
+            H = plane_homography(ref, cam, 1.0 / invd, normal) @ shift
             # grey levels are shifted to [1, 2] so that the zero border marks pixels outside the view
-            J = cv2.warpPerspective(img, H, (w, h), flags=flags, borderMode=cv2.BORDER_CONSTANT,
+            J = cv2.warpPerspective(img, H, (w, hc), flags=flags, borderMode=cv2.BORDER_CONSTANT,
                                     borderValue=0.0)
             valid = J > 0.999
             J = J - 1.0
@@ -221,30 +287,108 @@ def plane_sweep(ref_img: F32, ref: Camera, srcs: list[tuple[F32, Camera]], near:
         s0[better] = prev[better]
         s2[better] = -1.0
         prev = cur
-    interior = (best > 0) & (best < config.num_planes - 1)
+    interior = (best > 0) & (best < len(inv) - 1)
     denom = s0 - 2 * score + s2
     with np.errstate(divide="ignore", invalid="ignore"):
         offset = np.where(denom < -1e-6, 0.5 * (s0 - s2) / denom, 0.0)
     offset = np.clip(np.nan_to_num(offset), -0.5, 0.5)
     step = inv[1] - inv[0] if len(inv) > 1 else 0.0
-    inv_depth = inv[best] + offset * step
-    keep = interior & textured & (score >= config.min_zncc) & (inv_depth > 0)
+    return score, (inv[best] + offset * step).astype(np.float32), interior
+
+
+def plane_sweep(ref_img: F32, ref: Camera, srcs: list[tuple[F32, Camera]], near: float, far: float,
+                config: Config, up: NDArray[np.float64] | None = None) -> tuple[F32, F32, F32]:
+    """Plane-sweep stereo of one reference view → ((h, w) depth (0 = none), (h, w) best score,
+    (h, w) distance of the winning ground-parallel plane where that sweep won, else 0).
+
+    `ref_img` is grey in [0, 1]; source images are grey shifted to [1, 2] (ZNCC ignores the offset and
+    the warp's zero border then marks pixels that fall outside the source view). With `up` (the world up
+    direction in reference camera coordinates) and `config.ground_planes` > 1, a ground plane is fitted
+    to the fronto-parallel sweep's confident pixels (`fit_ground`) and, when found, planes parallel to it
+    are swept too over the rows where they lie in front of the camera; each pixel keeps whichever sweep
+    scored higher.
+    """
+    h, w = ref_img.shape
+    win = (config.window, config.window)
+    box = lambda a: cv2.boxFilter(a, cv2.CV_32F, win, borderType=cv2.BORDER_REFLECT)  # noqa: E731
+    mI: F32 = np.asarray(box(ref_img), np.float32)
+    varI: F32 = np.asarray(np.maximum(box(ref_img * ref_img) - mI * mI, 0), np.float32)
+    textured = own_texture = varI >= config.min_texture**2
+    if config.texture_margin > 0:
+        # a window only partly textured matches at the depth of its textured part: a blank wall beside a
+        # pole inherits the pole's depth, with no discontinuity to reveal it (the wall has no depth);
+        # so pixels within `texture_margin` of a textureless window are dropped too
+        r = config.texture_margin
+        blank = (~textured).astype(np.uint8)
+        # (not for ground-parallel winners: their window's textured part lies on the same ground plane)
+        textured = textured & (cv2.dilate(blank, np.ones((2 * r + 1, 2 * r + 1), np.uint8)) == 0)
+    inv = np.linspace(1.0 / near, 1.0 / far, config.num_planes)
+    score, inv_depth, interior = _sweep(ref_img, mI, varI, ref, srcs, inv, None, 0, config)
+    keep = interior & (inv_depth > 0)
     depth = np.where(keep, 1.0 / np.where(inv_depth > 0, inv_depth, 1.0), 0.0).astype(np.float32)
-    return depth, score.astype(np.float32)
+    ground_dist = np.zeros((h, w), np.float32)
+    ground = None
+    ys, xs = np.mgrid[0:h, 0:w].astype(np.float64)
+    Kinv = np.linalg.inv(ref.K)
+    if up is not None and config.ground_planes > 1:
+        conf = keep & textured & (score >= config.min_zncc)
+        cy, cx = np.nonzero(conf)
+        stride = max(1, len(cy) // 20000)
+        cy, cx = cy[::stride], cx[::stride]
+        rays = np.column_stack([cx, cy, np.ones(len(cx))]) @ Kinv.T
+        points = np.asarray(rays * depth[cy, cx, None], np.float64)
+        min_points = max(3, config.ground_min_points // stride)
+        ground = fit_ground(points, up, config.ground_max_tilt_deg, min_points)
+    if ground is not None:
+        n, c = ground
+        log.debug("densify: ground plane n=%s at %.3g", np.round(n, 3), c)
+        # n · K⁻¹(u, v, 1): z-depth on the plane n·x = c is c / that (a ray toward the plane has it > 0)
+        nray = (n @ Kinv[:, 0]) * xs + (n @ Kinv[:, 1]) * ys + n @ Kinv[:, 2]
+        lo = 1.0 / (c * (1 + config.ground_range))
+        # rows where some pixel sees the farthest swept plane closer than the far end of the range
+        hits = (nray > 0) & (c * (1 + config.ground_range) / np.maximum(nray, 1e-12) < far)
+        rows = np.nonzero(hits.any(1))[0]
+        if len(rows):
+            row0 = max(0, int(rows[0]) - config.window)
+            ginv = np.linspace(1.0 / (c * (1 - config.ground_range)), lo, config.ground_planes)
+            gscore, ginvd, ginterior = _sweep(ref_img, mI, varI, ref, srcs, ginv, n, row0, config)
+            gdist = 1.0 / np.where(ginvd > 0, ginvd, 1.0)
+            gdepth = gdist / np.maximum(nray[row0:], 1e-12)
+            win_g = ginterior & (ginvd > 0) & hits[row0:] & (gscore > score[row0:])
+            score[row0:] = np.where(win_g, gscore, score[row0:])
+            depth[row0:] = np.where(win_g, gdepth, depth[row0:])
+            keep[row0:] |= win_g
+            ground_dist[row0:] = np.where(win_g, gdist, 0.0)
+    keep &= np.where(ground_dist > 0, own_texture, textured) & (score >= config.min_zncc)
+    depth = np.where(keep, depth, 0.0).astype(np.float32)
+    return depth, score.astype(np.float32), np.where(keep, ground_dist, 0.0).astype(np.float32)
 
 
-def drop_discontinuities(depth: F32, tol: float, radius: int) -> F32:
-    """Zero the pixels within `radius` of a depth jump > `tol` (relative) between 4-neighbours."""
+def drop_discontinuities(depth: F32, tol: float, radius: int, ground_dist: F32 | None = None) -> F32:
+    """Zero the pixels within `radius` of a depth jump > `tol` (relative) between 4-neighbours.
+
+    `ground_dist` (> 0 where the ground-parallel sweep won: the winning plane's distance) exempts pairs
+    of such pixels whose plane distances agree within `tol`: on the slanted ground the z-depth itself
+    changes by up to ~20 % per row at half resolution without any discontinuity."""
     if tol <= 0 or radius <= 0:
         return depth
-    with np.errstate(divide="ignore"):
-        logd = np.where(depth > 0, np.log(np.maximum(depth, 1e-30)), np.nan)
-    jump = np.zeros(depth.shape, bool)
     lim = math.log1p(tol)
-    for a, b in ((logd[:, 1:], logd[:, :-1]), (logd[1:, :], logd[:-1, :])):
+
+    def logs(a: F32) -> NDArray[np.float64]:
+        with np.errstate(divide="ignore"):
+            return np.where(a > 0, np.log(np.maximum(a, 1e-30)), np.nan)
+
+    logd = logs(depth)
+    logg = logs(ground_dist) if ground_dist is not None else None
+    jump = np.zeros(depth.shape, bool)
+    for axis in (1, 0):
+        a, b = (logd[:, 1:], logd[:, :-1]) if axis == 1 else (logd[1:, :], logd[:-1, :])
         with np.errstate(invalid="ignore"):
             j = np.abs(a - b) > lim  # NaN (a side without depth) compares False
-        if a.shape[1] != depth.shape[1]:
+            if logg is not None:
+                ga, gb = (logg[:, 1:], logg[:, :-1]) if axis == 1 else (logg[1:, :], logg[:-1, :])
+                j &= ~(np.abs(ga - gb) <= lim)  # same ground-parallel plane: slant, not a jump
+        if axis == 1:
             jump[:, 1:] |= j
             jump[:, :-1] |= j
         else:
@@ -276,14 +420,43 @@ def sweep_image(config: Config, i: int, ingest: Ingested, calibrate: Calibration
         Hj, Wj = ingest.images[j].shape[:2]
         sj = (max(8, round(Wj * config.scale)), max(8, round(Hj * config.scale)))
         srcs.append((_gray(ingest.images[j], sj) + 1.0, cj.scaled(*sj)))  # see plane_sweep
-    depth, score = plane_sweep(_gray(ingest.images[i], size), cam, srcs, rng[0], rng[1], config)
-    depth = drop_discontinuities(depth, config.discontinuity_tol, config.discontinuity_radius)
+    up = camera_up(calibrate)
+    depth, score, ground_dist = plane_sweep(_gray(ingest.images[i], size), cam, srcs, rng[0], rng[1],
+                                            config, None if up is None else cam.R @ up)
+    depth = drop_discontinuities(depth, config.discontinuity_tol, config.discontinuity_radius, ground_dist)
     log.info("densify: %s raw %d px (%d neighbours, depth %.3g–%.3g)", ingest.names[i],
              int((depth > 0).sum()), len(neighbors), rng[0], rng[1])
     return SweepResult(depth=depth, score=score, camera=cam, neighbors=neighbors)
 
 
 # --- geometric consistency ----------------------------------------------------------------------
+
+
+def lookup_depth(depth: F32, uv: NDArray[np.float64]) -> NDArray[np.float32]:
+    """Depth of map `depth` at sub-pixel positions `uv` ((N, 2), pixel centres at integers; 0 outside or
+    where there is none): bilinear in inverse depth where all four taps have depth (exact on any plane,
+    so a slanted ground whose depth changes 10–20 % per pixel still compares within 1 %), else the
+    nearest pixel's depth."""
+    h, w = depth.shape
+    out = np.zeros(len(uv), np.float32)
+    fin = np.isfinite(uv).all(1)
+    u = np.where(fin, uv[:, 0], -10.0)
+    v = np.where(fin, uv[:, 1], -10.0)
+    ui, vi = np.rint(u).astype(np.int64), np.rint(v).astype(np.int64)
+    inside = (ui >= 0) & (ui < w) & (vi >= 0) & (vi < h)
+    out[inside] = depth[vi[inside], ui[inside]]
+    x0, y0 = np.floor(u).astype(np.int64), np.floor(v).astype(np.int64)
+    four = (x0 >= 0) & (x0 + 1 < w) & (y0 >= 0) & (y0 + 1 < h)
+    idx = np.nonzero(four)[0]
+    x0, y0 = x0[idx], y0[idx]
+    taps = np.stack([depth[y0, x0], depth[y0, x0 + 1], depth[y0 + 1, x0], depth[y0 + 1, x0 + 1]])
+    ok = (taps > 0).all(0)
+    fx, fy = (u[idx] - x0)[ok], (v[idx] - y0)[ok]
+    inv = 1.0 / taps[:, ok].astype(np.float64)
+    interp = ((1 - fx) * (1 - fy) * inv[0] + fx * (1 - fy) * inv[1] + (1 - fx) * fy * inv[2]
+              + fx * fy * inv[3])
+    out[idx[ok]] = (1.0 / interp).astype(np.float32)
+    return out
 
 
 def consistency_count(part: SweepResult, others: dict[int, SweepResult], tol: float) -> NDArray[np.int32]:
@@ -300,14 +473,8 @@ def consistency_count(part: SweepResult, others: dict[int, SweepResult], tol: fl
         if other is None:
             continue
         uv, z = other.camera.project(X)
-        hj, wj = other.depth.shape
-        ok = np.isfinite(uv).all(1) & (z > 0)
-        u = np.rint(np.nan_to_num(uv[:, 0], nan=-1)).astype(np.int64)
-        v = np.rint(np.nan_to_num(uv[:, 1], nan=-1)).astype(np.int64)
-        ok &= (u >= 0) & (u < wj) & (v >= 0) & (v < hj)
-        dj = np.zeros(len(ys), np.float32)
-        dj[ok] = other.depth[v[ok], u[ok]]
-        agree = ok & (dj > 0) & (np.abs(z - dj) <= tol * np.maximum(dj, 1e-12))
+        dj = lookup_depth(other.depth, np.where((z > 0)[:, None], uv, np.nan))
+        agree = (z > 0) & (dj > 0) & (np.abs(z - dj) <= tol * np.maximum(dj, 1e-12))
         count[ys[agree], xs[agree]] += 1
     return count
 
@@ -408,4 +575,4 @@ def stage(config: Config) -> Stage:
         return Stage(name="densify", config=config, deps=("ingest", "calibrate", "out_dir"), run=run,
                      version="1-cuda")
     return Stage(name="densify", config=config, deps=("ingest", "calibrate"), per_image=sweep_image,
-                 merge=merge_depths, count=_count, version="1")
+                 merge=merge_depths, count=_count, version="2")
