@@ -37,7 +37,8 @@ class ImageTextures:
     labels: moderngl.Texture
     """R32I superpixel ids (texelFetch)."""
     matte: moderngl.Texture
-    """RGBA32I (label, then up to 3 superpixels whose soft matte covers the pixel, −1 = none)."""
+    """RGBA16I (RGBA32I if an id exceeds 32767): label, then up to 3 superpixels whose soft matte
+    covers the pixel, −1 = none."""
     size: tuple[int, int]
 
     def release(self) -> None:
@@ -91,7 +92,13 @@ class GLResources:
             lab = self.ctx.texture((W, H), 1, np.ascontiguousarray(im.labels, np.int32).tobytes(), dtype="i4")
             geom = image_geometry(self.state, index)
             matte_np = np.concatenate([np.asarray(im.labels, np.int32)[:, :, None], geom.ext], axis=2)
-            matte = self.ctx.texture((W, H), 4, np.ascontiguousarray(matte_np).tobytes(), dtype="i4")
+            # 16-bit ids when they fit (the usual case): a narrower texel makes the warp pass's matte
+            # fetch ~15 % cheaper on llvmpipe (docs/renderer.md, "Speed"); same values either way
+            small = matte_np.size == 0 or (int(matte_np.min()) >= -32768 and int(matte_np.max()) <= 32767)
+            matte_np = matte_np.astype(np.int16 if small else np.int32)
+            matte = self.ctx.texture(
+                (W, H), 4, np.ascontiguousarray(matte_np).tobytes(), dtype="i2" if small else "i4"
+            )
             for t in (lab, matte):
                 t.filter = (moderngl.NEAREST, moderngl.NEAREST)
                 t.repeat_x = t.repeat_y = False

@@ -1,7 +1,7 @@
 #version 330
 // Pass 1: matte by label (+ soft extension into close-depth neighbours), constant depth per superpixel.
 uniform sampler2D photo;     // RGB8, linear, clamp to edge
-uniform isampler2D matte;    // RGBA32I (label, up to 3 superpixels whose soft matte covers the pixel, -1 none)
+uniform isampler2D matte;    // RGBA16I (RGBA32I for ids > 32767) (label, up to 3 superpixels whose soft matte covers the pixel, -1 none)
 uniform vec2 src_size;       // source photo (width, height)
 uniform float near;          // depth buffer stores 1 - near / z
 uniform float push;          // extension fragments are tested at z * (1 + push)
