@@ -142,3 +142,23 @@ def test_nearest_homography_agrees_with_per_pixel_ray_casting():
     assert (valid_h != valid_r).mean() < 0.01
     both = valid_h & valid_r
     assert np.abs(col_h[both] - col_r[both]).max() < 2.5 / 255
+
+
+def test_gl_nearest_agrees_with_the_reference():
+    from server.render.gl.context import GLUnavailableError
+
+    pk = make_package()
+    try:
+        gl = create_renderer(pk, backend="gl")
+    except GLUnavailableError as e:
+        pytest.skip(f"no GL context: {e}")
+    ref = create_renderer(pk, backend="reference")
+    for cam in (camera_at(0.25), camera_at(-0.4, yaw=0.3)):
+        req = RenderRequest(camera=cam, mode="nearest", exclude=frozenset({2}))
+        a, b = gl.render(req), ref.render(req)
+        assert "error" not in a.stats and a.stats["implementation"] == "gl"
+        assert a.stats["cameras_used"] == b.stats["cameras_used"]
+        assert (a.stats["covered"] != b.stats["covered"]).mean() < 0.01
+        both = a.stats["covered"] & b.stats["covered"]
+        diff = np.abs(a.rgb.astype(int) - b.rgb.astype(int))[both]
+        assert diff.mean() < 1.0 and np.percentile(diff, 99) <= 3
