@@ -56,12 +56,12 @@ layout(location = 0) out vec4 color;
 void main() { color = vec4(1.0); }
 """
 FULLSCREEN_FS = """#version 330
-uniform sampler2D t0, t1, t2, t3;
+uniform usampler2D t0, t1, t2, t3;  // the renderer's RG32UI camera layers
 layout(location = 0) out vec4 color;
 void main() {
     ivec2 p = ivec2(gl_FragCoord.xy);
-    color = 0.25 * (texelFetch(t0, p, 0) + texelFetch(t1, p, 0)
-                    + texelFetch(t2, p, 0) + texelFetch(t3, p, 0));
+    uvec4 s = texelFetch(t0, p, 0) + texelFetch(t1, p, 0) + texelFetch(t2, p, 0) + texelFetch(t3, p, 0);
+    color = vec4(s & 255u) / 1020.0;
 }
 """
 

@@ -1,7 +1,8 @@
 """The GL passes of the renderer (shaders in `shaders/*.glsl`), on the shared context.
 
-- `WarpPass`: draws one input image's warped grids into a camera layer (RGBA8 colour + code, R32F
-  depth, depth buffer storing 1 − near/z);
+- warp pass (`server.render.gl.render_ours_gl`): draws one input image's warped grids into a camera
+  layer (one RG32UI texel per pixel: x = RGBA8 colour + code packed little-endian, y = the float bits
+  of the novel-view depth; depth buffer storing 1 − near/z);
 - `BlendPass`: full-screen best-2 blend of up to 4 layers into an RGBA32F and the RGBA8 output; holes
   are discarded and counted with a samples-passed query;
 - `PoissonPass`: multigrid hole filling on a pyramid of RGBA32F textures (restrict, Jacobi on the
@@ -80,12 +81,14 @@ class Layer:
     """One camera layer target of a given size."""
 
     color: moderngl.Texture
-    depth: moderngl.Texture
+    """RG32UI: x = r | g << 8 | b << 16 | code << 24 (8-bit each, code 0 = hole), y = float bits of
+    the novel-view depth. One texel instead of an RGBA8 + an R32F target: the warp pass writes one
+    attachment and the blend fetches 4 texels instead of 8 (docs/renderer.md, "Speed")."""
     zbuffer: moderngl.Renderbuffer
     fbo: moderngl.Framebuffer
 
     def release(self) -> None:
-        for obj in (self.fbo, self.color, self.depth, self.zbuffer):
+        for obj in (self.fbo, self.color, self.zbuffer):
             obj.release()
 
 
@@ -96,12 +99,10 @@ class FrameTargets:
         self.size = (width, height)
         self.layers: list[Layer] = []
         for _ in range(n_layers):
-            color = ctx.texture((width, height), 4)
-            depth = ctx.texture((width, height), 1, dtype="f4")
+            color = ctx.texture((width, height), 2, dtype="u4")
             zb = ctx.depth_renderbuffer((width, height))
-            for t in (color, depth):
-                t.filter = (moderngl.NEAREST, moderngl.NEAREST)
-            self.layers.append(Layer(color, depth, zb, ctx.framebuffer([color, depth], zb)))
+            color.filter = (moderngl.NEAREST, moderngl.NEAREST)
+            self.layers.append(Layer(color, zb, ctx.framebuffer([color], zb)))
         self.final = ctx.texture((width, height), 4)
         self.final.filter = (moderngl.NEAREST, moderngl.NEAREST)
         self.final_fbo = ctx.framebuffer([self.final])
@@ -155,8 +156,7 @@ class BlendPass:
         self.programs = Programs.of(ctx)
         prog = self.programs.blend
         for k in range(4):
-            set_uniform(prog, f"color{k}", k)
-            set_uniform(prog, f"depth{k}", 4 + k)
+            set_uniform(prog, f"layer{k}", k)
 
     def run(
         self,
@@ -173,7 +173,6 @@ class BlendPass:
         for k in range(4):
             layer = targets.layers[min(k, len(targets.layers) - 1)]
             layer.color.use(k)
-            layer.depth.use(4 + k)
         set_uniform(prog, "n_layers", n_layers)
         write_uniform(prog, "ray_m", np.asarray(ray_m, np.float32).T.tobytes())
         rc = np.zeros((4, 3), np.float32)

@@ -1,8 +1,8 @@
 #version 330
 // Pass 2: per pixel, best 2 of the camera layers by angular penalty, ULR weights + adaptive heuristics.
 // Same rules as server/render/reference/blend.py.
-uniform sampler2D color0, color1, color2, color3;  // RGBA8 layers (a: code / 255, 0 = hole)
-uniform sampler2D depth0, depth1, depth2, depth3;  // R32F novel-view depth
+uniform usampler2D layer0, layer1, layer2, layer3;  // RG32UI layers (see passes.Layer): packed
+                                                    // RGBA8 colour + code (0 = hole), depth bits
 uniform int n_layers;
 uniform mat3 ray_m;          // R^T K^-1 of the novel camera: world ray (z_cam = 1) of a pixel
 uniform vec3 rel_center[4];  // input camera centre - novel camera centre
@@ -12,11 +12,12 @@ uniform float farther;       // factor for the farther when both are synthesized
 layout(location = 0) out vec4 out_final;  // RGBA8 output, a = 1 (holes are discarded: a stays 0)
 const float INF = 1e30;
 
-void candidate(int k, vec4 c, float z, vec3 d, inout float pen[4], inout int code[4],
+void candidate(int k, uvec2 t, vec3 d, inout float pen[4], inout int code[4],
                inout vec3 col[4], inout float zz[4]) {
-    int cd = int(c.a * 255.0 + 0.5);
+    int cd = int(t.x >> 24u);
+    float z = uintBitsToFloat(t.y);
     code[k] = cd;
-    col[k] = c.rgb;
+    col[k] = vec3(uvec3(t.x, t.x >> 8u, t.x >> 16u) & 255u) / 255.0;
     zz[k] = z;
     if (cd >= 1 && k < n_layers) {
         vec3 a = -z * d;
@@ -31,10 +32,10 @@ void main() {
     ivec2 p = ivec2(gl_FragCoord.xy);
     vec3 d = ray_m * vec3(vec2(p), 1.0);
     float pen[4]; int code[4]; vec3 col[4]; float zz[4];
-    candidate(0, texelFetch(color0, p, 0), texelFetch(depth0, p, 0).r, d, pen, code, col, zz);
-    candidate(1, texelFetch(color1, p, 0), texelFetch(depth1, p, 0).r, d, pen, code, col, zz);
-    candidate(2, texelFetch(color2, p, 0), texelFetch(depth2, p, 0).r, d, pen, code, col, zz);
-    candidate(3, texelFetch(color3, p, 0), texelFetch(depth3, p, 0).r, d, pen, code, col, zz);
+    candidate(0, texelFetch(layer0, p, 0).xy, d, pen, code, col, zz);
+    candidate(1, texelFetch(layer1, p, 0).xy, d, pen, code, col, zz);
+    candidate(2, texelFetch(layer2, p, 0).xy, d, pen, code, col, zz);
+    candidate(3, texelFetch(layer3, p, 0).xy, d, pen, code, col, zz);
     // stable selection of the 3 smallest penalties (ties: lower index first)
     int i1 = -1, i2 = -1, i3 = -1;
     float p1 = INF, p2 = INF, p3 = INF;

@@ -9,8 +9,9 @@ in vec2 v_uv;
 flat in float v_z;
 flat in int v_sp;
 flat in float v_code;
-layout(location = 0) out vec4 out_color;  // rgb, a = (1 + 2 synthesized + 4 correspondence) / 255
-layout(location = 1) out float out_depth; // novel-view depth of the superpixel
+// x: r | g << 8 | b << 16 | code << 24 (8-bit, rounded half up as an RGBA8 target would store them;
+// code = 1 + 2 synthesized + 4 correspondence), y: float bits of the superpixel's novel-view depth
+layout(location = 0) out uvec2 out_layer;
 void main() {
     ivec2 t = clamp(ivec2(floor(v_uv + 0.5)), ivec2(0), ivec2(src_size) - 1);
     float z = v_z;
@@ -20,6 +21,6 @@ void main() {
         z *= 1.0 + push;
     }
     gl_FragDepth = 1.0 - near / z;
-    out_color = vec4(texture(photo, (v_uv + 0.5) / src_size).rgb, v_code);
-    out_depth = v_z;
+    uvec4 c = uvec4(clamp(vec4(texture(photo, (v_uv + 0.5) / src_size).rgb, v_code), 0.0, 1.0) * 255.0 + 0.5);
+    out_layer = uvec2(c.r | (c.g << 8u) | (c.b << 16u) | (c.a << 24u), floatBitsToUint(v_z));
 }
