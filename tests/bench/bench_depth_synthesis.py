@@ -41,6 +41,27 @@ def _gt_for(gt_dir: Path, name: str, shape: tuple[int, int]) -> tuple[np.ndarray
     return depth, semantics
 
 
+CLASSES = {0: "sky", 1: "facade", 2: "ground", 3: "tree", 4: "car", 5: "pole"}
+
+
+def _by_class(err_syn: list[float], err_naive: list[float], cls: list[int],
+              cls_sp: dict[int, list[int]]) -> dict[str, dict[str, float | int | None]]:
+    """Per ground-truth class: depthless synthesized samples, their median error and naive's, and the
+    share of the class's superpixels (by majority class) holding any reconstructed sample."""
+    e_s, e_n, c = np.asarray(err_syn), np.asarray(err_naive), np.asarray(cls, dtype=np.int64)
+    out: dict[str, dict[str, float | int | None]] = {}
+    for k, name in CLASSES.items():
+        m = c == k
+        n_sp, n_has = cls_sp.get(k, [0, 0])
+        out[name] = {
+            "samples": int(m.sum()),
+            "synth": float(np.median(e_s[m])) if m.any() else None,
+            "naive": float(np.median(e_n[m])) if m.any() else None,
+            "superpixels_with_depth": n_has / n_sp if n_sp else None,
+        }
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("photos", type=Path)
@@ -62,6 +83,8 @@ def main() -> None:
     times, sky_times = [], []
     totals = {"targets": 0.0, "filled": 0.0, "holes": 0.0, "sky_superpixels": 0.0}
     err_syn, err_naive, err_syn_all = [], [], []
+    cls_syn: list[int] = []  # ground-truth class of each depthless synthesized sample
+    cls_sp: dict[int, list[int]] = {}  # class → [superpixels, superpixels with a reconstructed sample]
     sky_ran, sky_reasons = [], []
     sky_tp = sky_gt = sky_fp = sky_neg = 0
     superpixel_counts = []
@@ -109,6 +132,15 @@ def main() -> None:
         sel = valid & ~has[owner] & np.isfinite(naive)
         err_syn.extend(rel[sel].tolist())
         err_naive.extend((np.abs(naive[sel] - gt[sel]) / gt[sel]).tolist())
+        if gt_sem is not None:
+            cls_syn.extend(gt_sem[xy[sel, 1], xy[sel, 0]].tolist())
+            # each superpixel's majority ground-truth class
+            major = np.argmax(np.stack([np.bincount(sp.labels.reshape(-1), weights=(gt_sem == c).reshape(-1),
+                                                    minlength=sp.count) for c in range(6)]), 0)
+            for c in range(6):
+                row = cls_sp.setdefault(c, [0, 0])
+                row[0] += int((major == c).sum())
+                row[1] += int((has & (major == c)).sum())
 
     out = {
         "images": len(ing.names),
@@ -128,6 +160,7 @@ def main() -> None:
             "median_rel_err_synth_depthless": float(np.median(err_syn)) if err_syn else None,
             "median_rel_err_naive_depthless": float(np.median(err_naive)) if err_naive else None,
             "median_rel_err_synth_all_targets": float(np.median(err_syn_all)) if err_syn_all else None,
+            "by_class": _by_class(err_syn, err_naive, cls_syn, cls_sp),
             "sky_recall": sky_tp / sky_gt if sky_gt else None,
             "sky_false_positive_rate": sky_fp / sky_neg if sky_neg else None,
         })

@@ -60,9 +60,12 @@ class Config:
     """Winner-take-all confidence threshold on the aggregated ZNCC."""
     min_texture: float = 0.01
     """Minimum grey-level std (0–1 scale) in the reference window: flatter pixels get no depth."""
-    texture_margin: int = 3
+    texture_margin: int = 1
     """Pixels (cost resolution) within this distance of a textureless window get no depth (0 = off):
-    their window straddles texture and blank, and matches at the textured side's depth."""
+    their window straddles texture and blank, and matches at the textured side's depth. 3 emptied the
+    weakly textured cars of the synthetic street (raw coverage 8 % vs 27 % with 0; their samples are
+    then < 1 % > 10 % off) and, for the depth synthesis, left their superpixels to borrow façade depth;
+    1 keeps the street's MVS samples at 1.5 % > 10 % off (3: 1.05 %), see docs/method.md."""
     depth_margin: float = 0.25
     """Depth range = SfM depth percentiles widened by this fraction at both ends."""
     min_angle_deg: float = 5.0
