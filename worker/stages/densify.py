@@ -3,6 +3,11 @@
 CPU path (default, per image so a queue can fan it out): a plane sweep at half resolution.
 - planes: `num_planes` fronto-parallel planes of the reference camera, uniform in inverse depth over
   the depth range of the SfM points the image observes, widened by `depth_margin`;
+- ground planes (multi-direction sweep, Gallup et al. 2007): the ground seen from standing height is
+  too slanted for a fronto-parallel 7×7 window (it shears by ~1 px per row), so a ground plane is fitted
+  to the few ground pixels the fronto sweep matches (`fit_ground`: normal within `ground_max_tilt_deg`
+  of the cameras' mean up direction, densest bin of plane offsets) and `ground_planes` planes parallel
+  to it are swept too; each pixel keeps the better-scoring sweep;
 - neighbours: the `num_neighbors` views sharing the most SfM points, weighted by the triangulation
   angle (views closer than ~`min_angle_deg` count less);
 - cost: 7×7 ZNCC (box filters) of the reference against each neighbour warped by the plane's
@@ -10,13 +15,18 @@ CPU path (default, per image so a queue can fan it out): a plane sweep at half r
 - winner-take-all, kept only where the best score ≥ `min_zncc` and the reference window has texture
   (std ≥ `min_texture`); parabola fit over the neighbouring planes for sub-plane depth;
 - fattening guards: a window straddling a foreground edge gives the background the foreground's
-  depth, so pixels near a depth discontinuity (`discontinuity_*`) and pixels within
-  `texture_margin` of a textureless window (a blank wall beside a pole: no discontinuity to see)
-  get no depth. On the synthetic street (12 photos, known cameras) this takes the share of > 10 %
-  errors from 5.9 % to 1.2 %, at the cost of about half the (weakly textured) coverage;
+  depth, so pixels near a depth discontinuity (`discontinuity_*`; on the ground, a jump in the winning
+  ground plane's distance rather than in z-depth, which changes up to ~20 % per row there) and
+  fronto-parallel winners within `texture_margin` of a textureless window (a blank wall beside a pole:
+  no discontinuity to see) get no depth;
 - `merge` then applies multi-view geometric consistency: a pixel survives when at least
-  `min_consistent` of its neighbours' depth maps agree within `consistency_tol` (relative depth).
-Textureless walls, sky and vegetation (inconsistent or low-score) therefore stay mostly empty.
+  `min_consistent` of its neighbours' depth maps agree within `consistency_tol` (relative depth; the
+  neighbour's depth is looked up bilinearly in inverse depth, exact on any plane, so slanted surfaces
+  are not rejected for their per-pixel depth change).
+Textureless walls, sky and vegetation (inconsistent or low-score) therefore stay mostly empty. On the
+synthetic street (12 photos, known cameras) the MVS samples are 0.16 % off (median), 1.5 % of them
+> 10 % off; ground pixels with depth 0.5 % → 4.1 % and car pixels 0.6 % → 2.7 % against the sweep
+without ground planes and with `texture_margin` 3 (docs/method.md, "MVS coverage").
 
 CUDA path: with `pycolmap.has_cuda` (and `use_cuda`), COLMAP's patch-match stereo over the whole set.
 """
