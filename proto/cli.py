@@ -6,7 +6,13 @@ Lazy imports keep `ibr inspect` free of OpenGL and pycolmap start-up cost.
 from __future__ import annotations
 
 import importlib
+import os
 import sys
+
+# Before numpy loads: OpenBLAS's thread pool makes the many small (N,3)@(3,3) products of the build
+# and the renderer ~30x slower on a loaded 2-core machine (measured in server/evaluation); the heavy
+# parallel parts (pycolmap, llvmpipe) have their own threads. Override by setting the variable.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 # subcommand → (module, one-line help). Each module exposes `main(argv: list[str]) -> int`.
 COMMANDS: dict[str, tuple[str, str]] = {
