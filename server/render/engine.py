@@ -108,6 +108,10 @@ class RenderConfig:
     camera plane (or behind it)."""
     max_vertex_coord: float = 1e5
     """Warped vertices farther than this from the origin (pixels) drop their superpixel (grazing)."""
+    max_stretch: float = 2.0
+    """A superpixel whose warped grid covers more than this times its rest area at the novel view's
+    scale of its median depth is dropped (sheared warps of superpixels with outlier / straddling
+    sample depths; server.render.reference.warp). inf disables the guard."""
     matte_radius: int = 2
     """Soft matte: a superpixel also covers source pixels within this many pixels of its label region
     whose own superpixel has a median depth within `matte_depth_tolerance` (fills cracks)."""

@@ -27,7 +27,7 @@ def image_geometry(state: RendererState, index: int) -> ImageGeometry:
     if index not in cache:
         cfg = state.config
         cache[index] = build_geometry(
-            state.package.images[index], cfg.matte_radius, cfg.matte_depth_tolerance
+            state.package.images[index], cfg.matte_radius, cfg.matte_depth_tolerance, cfg.max_stretch
         )
     return cache[index]
 

@@ -9,6 +9,15 @@ sample behind or within `near` of the novel camera plane, or with non-finite / h
 are dropped. Each kept superpixel is depth-tested at a constant: the novel-view depth of its median
 depth point (its centroid back-projected at its median depth).
 
+Stretch guard: a superpixel whose warped grid covers more than `max_stretch` times the area its rest
+grid would cover at its median depth (rest area × (f_novel·z_input / (f_input·z_novel))², z the
+median depth point's depth) is dropped too. Such grids come from superpixels whose operator samples
+straddle a depth discontinuity or include outlier depths (sample depths spanning several times the
+median): the least-squares warp then shears a 20 px superpixel over thousands of pixels, and its
+constant depth test lets it paint over correct geometry (measured on the synthetic street: ~1 % of
+the superpixels, covering up to 40 % of a leave-one-out view). The direct sample mesh (`videomesh`)
+avoids the same samples by dropping long / depth-step triangles.
+
 Grid layout (proto.package / worker.artifacts.ImageWarp): superpixel s has nx·ny vertices, row-major,
 vertex (ix, iy) at rest position grid_origin[s] + cell_size·(ix, iy); each cell gives the triangles
 (a, b, d) and (a, d, c) with a = (ix, iy), b = (ix+1, iy), c = (ix, iy+1), d = (ix+1, iy+1).
@@ -63,6 +72,11 @@ class ImageGeometry:
     ext: NDArray[np.int32]
     """(H, W, 3) per source pixel: up to 3 other superpixels whose soft matte covers it (−1 = none);
     the GL backend packs (label, ext) into one RGBA32I texel."""
+    rest_scale: NDArray[np.float64]
+    """(S,) rest grid area (pixels², sum over the superpixel's live triangles) / (f_input / z_input)²,
+    the area the superpixel would cover at unit scale (f/z = 1); 0 where it has no triangle."""
+    max_stretch: float = np.inf
+    """Warped-area / expected-area ratio above which the superpixel is dropped (see the module)."""
 
 
 @dataclass
@@ -81,7 +95,10 @@ class WarpedImage:
 
 
 def build_geometry(
-    image: PackageImage, matte_radius: int = 2, matte_tolerance: float = 0.05
+    image: PackageImage,
+    matte_radius: int = 2,
+    matte_tolerance: float = 0.05,
+    max_stretch: float = np.inf,
 ) -> ImageGeometry:
     """Static warp data of one image; inconsistent superpixel blocks are marked unusable (logged)."""
     S = image.n_superpixels
@@ -157,6 +174,9 @@ def build_geometry(
 
     centroid = np.asarray(image.sp_centroid, np.float64).reshape(S, 2)
     center_world = image.camera.backproject(centroid, np.where(usable, depth, 1.0))
+    rest_area = np.bincount(triangle_sp, np.abs(triangle_areas(rest.astype(np.float64), triangles)), S)[:S]
+    f_in = float(np.sqrt(abs(image.camera.K[0, 0] * image.camera.K[1, 1])))
+    rest_scale = rest_area * (np.where(usable, depth, 0.0) / max(f_in, 1e-12)) ** 2
     return ImageGeometry(
         n_superpixels=S,
         W=W,
@@ -171,7 +191,18 @@ def build_geometry(
         correspondence=np.asarray(image.sp_has_correspondence, bool).reshape(S),
         center_world=center_world,
         ext=ext,
+        rest_scale=rest_scale,
+        max_stretch=float(max_stretch),
     )
+
+
+def triangle_areas(positions: NDArray[np.float64], triangles: NDArray[np.integer]) -> NDArray[np.float64]:
+    """(T,) signed areas (pixels², the sign of
+    (b − a) × (c − a)) of `triangles` (T, 3) over vertex `positions` (V, 2)."""
+    if len(triangles) == 0:
+        return np.zeros(0)
+    a, b, c = positions[triangles[:, 0]], positions[triangles[:, 1]], positions[triangles[:, 2]]
+    return 0.5 * ((b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0]))
 
 
 def triangles_cover_matte(
@@ -276,6 +307,14 @@ def warp_image(
         keep &= ~geom.synthesized
     bad_vertex = ~((np.abs(v.real) < max_coord) & (np.abs(v.imag) < max_coord))
     keep &= ~(np.bincount(geom.vertex_sp[bad_vertex], minlength=S)[:S] > 0)
+    if np.isfinite(geom.max_stretch) and len(geom.triangles):
+        # warped area vs the rest area at the novel view's scale of the median depth point
+        P = np.column_stack([v.real, v.imag]).astype(np.float64)
+        with np.errstate(over="ignore", invalid="ignore"):
+            warped_area = np.bincount(geom.triangle_sp, np.abs(triangle_areas(P, geom.triangles)), S)[:S]
+        f_nov = float(np.sqrt(abs(novel.K[0, 0] * novel.K[1, 1])))
+        expected = geom.rest_scale * (f_nov / np.where(sp_depth > 0, sp_depth, 1.0)) ** 2
+        keep &= ~(warped_area > geom.max_stretch * expected)
     kv = keep[geom.vertex_sp]
     pos = np.zeros((len(v), 2), np.float32)
     pos[kv, 0] = v.real[kv]
