@@ -27,6 +27,9 @@ log = logging.getLogger(__name__)
 MAX_TARGET_SIZES = 4
 """Output sizes whose targets are kept (least recently used beyond that are released)."""
 
+MATTE_16BIT_MAX_ID = 32767
+"""Matte textures use RGBA16I when every superpixel id is ≤ this (else RGBA32I)."""
+
 
 @dataclass
 class ImageTextures:
@@ -94,7 +97,7 @@ class GLResources:
             matte_np = np.concatenate([np.asarray(im.labels, np.int32)[:, :, None], geom.ext], axis=2)
             # 16-bit ids when they fit (the usual case): a narrower texel makes the warp pass's matte
             # fetch ~15 % cheaper on llvmpipe (docs/renderer.md, "Speed"); same values either way
-            small = matte_np.size == 0 or (int(matte_np.min()) >= -32768 and int(matte_np.max()) <= 32767)
+            small = matte_np.size == 0 or int(matte_np.max()) <= MATTE_16BIT_MAX_ID  # (min is −1)
             matte_np = matte_np.astype(np.int16 if small else np.int32)
             matte = self.ctx.texture(
                 (W, H), 4, np.ascontiguousarray(matte_np).tobytes(), dtype="i2" if small else "i4"

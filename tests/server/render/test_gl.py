@@ -86,3 +86,20 @@ def test_invalid_pose_raises_and_the_lock_is_released(gl_renderer):
     th.start()
     th.join(timeout=10)
     assert acquired == [True]  # another thread can take the GL lock after the refused pose
+
+
+def test_the_32_bit_matte_texture_gives_the_same_frames(scene_package, gl_renderer, monkeypatch):
+    """Packages with superpixel ids above 32767 get an RGBA32I matte instead of RGBA16I: same images."""
+    import server.render.gl.resources as res
+
+    cams = [ss.novel_camera(p) for p in ((0.15, 0.0, 0.0), (0.0, 0.0, -1.5))]
+    expected = [gl_renderer.render(RenderRequest(camera=c)).rgb for c in cams]
+    monkeypatch.setattr(res, "MATTE_16BIT_MAX_ID", -1)
+    wide = create_renderer(scene_package, backend="gl")
+    try:
+        assert wide.state.gl.image_textures(0).matte.dtype == "i4"
+        assert gl_renderer.state.gl.image_textures(0).matte.dtype == "i2"
+        for c, e in zip(cams, expected, strict=True):
+            assert np.array_equal(wide.render(RenderRequest(camera=c)).rgb, e)
+    finally:
+        wide.close()
