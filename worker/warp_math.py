@@ -80,6 +80,10 @@ class WarpParams:
     "barycentric" over its triangle (3 vertices, exactly what the rasteriser interpolates)."""
     seed: int = 0
     """Seed of the stratified sample selection."""
+    max_depth_deviation: float = math.inf
+    """Samples whose depth differs from their superpixel's median sample depth by more than this
+    fraction of it are not fitted (outliers, or the far side of a depth edge the superpixel straddles:
+    fitting them shears the whole grid). Needs the sample depths; inf keeps every sample."""
 
     def validate(self) -> None:
         """Raise ValueError with the offending field when a parameter is out of range."""
@@ -93,6 +97,8 @@ class WarpParams:
             raise ValueError("max_samples and neighbor_samples must be at least 1")
         if self.interpolation not in INTERPOLATIONS:
             raise ValueError(f"interpolation must be one of {INTERPOLATIONS}, got {self.interpolation!r}")
+        if not self.max_depth_deviation > 0:
+            raise ValueError(f"max_depth_deviation must be > 0 (inf: off), got {self.max_depth_deviation}")
 
 
 # --- grids ------------------------------------------------------------------------------------------
@@ -195,6 +201,32 @@ def assign_samples(labels: NDArray[np.integer], xy: NDArray[np.floating]) -> NDA
     return sp
 
 
+def reject_depth_outliers(sample_sp: NDArray[np.int64], depth: NDArray[np.float64], n_superpixels: int,
+                          tolerance: float) -> NDArray[np.int64]:
+    """`sample_sp` with −1 for samples whose depth is non-finite or differs from the median depth of
+    their superpixel's samples by more than `tolerance` × that median (a superpixel keeps at least
+    the samples at its median)."""
+    out = sample_sp.copy()
+    valid = np.flatnonzero(sample_sp >= 0)
+    if len(valid) == 0:
+        return out
+    fin = np.isfinite(depth[valid])
+    out[valid[~fin]] = -1
+    valid = valid[fin]
+    sp, z = sample_sp[valid], depth[valid]
+    order = np.lexsort((z, sp))
+    sp_o = sp[order]
+    first = np.searchsorted(sp_o, np.arange(n_superpixels), side="left")
+    last = np.searchsorted(sp_o, np.arange(n_superpixels), side="right")
+    count = last - first
+    z_o = z[order]
+    lo = z_o[np.minimum(first + np.maximum(count - 1, 0) // 2, len(z_o) - 1)]
+    hi = z_o[np.minimum(first + count // 2, len(z_o) - 1)]
+    med = 0.5 * (lo + hi)
+    out[valid[np.abs(z - med[sp]) > tolerance * np.abs(med[sp])]] = -1
+    return out
+
+
 def select_samples(sample_sp: NDArray[np.int64], xy: NDArray[np.float64], origin: NDArray[np.float64],
                    shape: NDArray[np.int32],
                    params: WarpParams) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
@@ -258,12 +290,15 @@ class WarpStats:
 
 def compute_image_warp(labels: NDArray[np.integer], sample_xy: NDArray[np.floating], params: WarpParams,
                        usable: NDArray[np.bool_] | None = None,
-                       n_superpixels: int | None = None) -> tuple[ImageWarp, WarpStats]:
+                       n_superpixels: int | None = None,
+                       sample_depth: NDArray[np.floating] | None = None) -> tuple[ImageWarp, WarpStats]:
     """Warp operators of every superpixel of one image.
 
     labels (H, W) superpixel ids; sample_xy (M, 2) pixel positions of the image's samples (the operator
     columns index into these); usable (S,) false for superpixels never to be warped (e.g. flagged
-    SP_UNUSABLE upstream). Returns the ImageWarp (complex64 operators) and statistics.
+    SP_UNUSABLE upstream); sample_depth (M,) their depths (any unit), used to leave out samples farther
+    than params.max_depth_deviation from their superpixel's median. Returns the ImageWarp (complex64
+    operators) and statistics.
     """
     params.validate()
     labels = np.asarray(labels)
@@ -274,6 +309,9 @@ def compute_image_warp(labels: NDArray[np.integer], sample_xy: NDArray[np.floati
     if usable is not None:
         shape[~np.asarray(usable, bool)] = 0
     sample_sp = assign_samples(labels, xy)
+    if sample_depth is not None and math.isfinite(params.max_depth_deviation):
+        sample_sp = reject_depth_outliers(sample_sp, np.asarray(sample_depth, np.float64).reshape(-1), S,
+                                          params.max_depth_deviation)
     chosen, own_off = select_samples(sample_sp, xy, origin, shape, params)
     n_own = np.diff(own_off)
     no_samples = (shape[:, 0] > 0) & (n_own == 0)

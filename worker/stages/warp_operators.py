@@ -9,6 +9,11 @@ Default cell size 10 px: with SLIC region size 20 most superpixels get 3×3 cell
 triangles): on fountain-P11 ~20k triangles and ~2.8 MB of operators per 768×512 image, ~0.1 s CPU —
 within the renderer's budget of ~100k triangles for 4 images, at 8 % more held-out error (p90) than
 7.5 px cells. See docs/dataset-format.md ("Warp operators") for the measurement and its command.
+
+Version 3 (render-quality helper): data_weight 4 → 16, max_samples 24 → 48 and depth-outlier rejection
+(max_depth_deviation 0.1) — a superpixel's samples on the far side of a depth edge no longer shear its
+grid. fountain-P11 leave-one-out, views 3 and 7 (`ours`, operators refitted on the same samples):
+SSIM 0.8208 → 0.8294, PSNR 25.35 → 25.44 dB; operators ~5.8 MB per 768×512 image (was ~2.9).
 """
 
 from __future__ import annotations
@@ -39,13 +44,13 @@ log = logging.getLogger(__name__)
 class Config:
     cell_size: float = 10.0
     """Grid cell edge (pixels). Smaller: more vertices/triangles, more storage; larger: stiffer warp."""
-    data_weight: float = 4.0
-    """wp, weight of the reprojection term (thesis: 4)."""
+    data_weight: float = 16.0
+    """wp, weight of the reprojection term (thesis: 4; 16 measured better, see the module docstring)."""
     shape_weight: float = 1.0
     """ws, weight of the triangle similarity term (thesis: 1)."""
     regularizer_weight: float = 0.01
     """λ per vertex, weak pull towards the samples' least-squares similarity (keeps N well conditioned)."""
-    max_samples: int = 24
+    max_samples: int = 48
     """Cap on the samples per superpixel's operator (spatially stratified over the grid cells)."""
     min_fit_spread_px: float = 1.0
     """Samples whose RMS spread is below this (pixels) are treated as coincident (degenerate fit)."""
@@ -55,6 +60,9 @@ class Config:
     """"bilinear" (cell) or "barycentric" (triangle) weights of a sample in the reprojection term."""
     seed: int = 0
     """Seed of the stratified sample selection."""
+    max_depth_deviation: float = 0.1
+    """Samples deviating from their superpixel's median depth by more than this fraction are not
+    fitted (outliers / the far side of a straddled depth edge shear the grid); inf: fit all."""
 
     def params(self) -> WarpParams:
         return WarpParams(**asdict(self))
@@ -85,7 +93,7 @@ def _per_image(config: Config, i: int, ingest: Ingested, calibrate: Calibration,
                                                         "superpixels": float(sp.count)}
     usable = (np.asarray(syn.sp_flags) & SP_UNUSABLE) == 0
     warp, stats = compute_image_warp(sp.labels, syn.samples.xy, config.params(), usable=usable,
-                                     n_superpixels=sp.count)
+                                     n_superpixels=sp.count, sample_depth=syn.samples.depth)
     dt = time.perf_counter() - t0
     log.info("warp %s: %d/%d superpixels usable (%d borrowed neighbours, %d degenerate dropped), "
              "%d triangles, %.1f MB operators, worst condition number %.3g, %.2f s", ingest.names[i],
@@ -118,4 +126,4 @@ def _merge(config: Config, parts: list[tuple[ImageWarp, dict[str, float]]], **_:
 def stage(config: Config) -> Stage:
     return Stage(name="warp_operators", config=config,
                  deps=("ingest", "calibrate", "superpixels", "depth_synthesis"),
-                 per_image=_per_image, merge=_merge, count=_count, version="2")
+                 per_image=_per_image, merge=_merge, count=_count, version="3")
