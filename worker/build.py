@@ -59,7 +59,9 @@ class BuildConfig:
         lhs, _, value = assignment.partition("=")
         name, _, fname = lhs.partition(".")
         if name not in STAGE_ORDER or not fname or not value:
-            raise ValueError(f"--set expects STAGE.FIELD=VALUE with STAGE in {list(STAGE_ORDER)}, got {assignment!r}")
+            raise ValueError(
+                f"--set expects STAGE.FIELD=VALUE with STAGE in {list(STAGE_ORDER)}, got {assignment!r}"
+            )
         cfg = self.for_stage(name)
         fields = {f.name: f for f in dataclasses.fields(cfg)}
         if fname not in fields:

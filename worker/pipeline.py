@@ -146,7 +146,7 @@ class Pipeline:
             self.cached[name] = False
             self.progress(name, 0.0)
             if st.per_image is not None:
-                assert st.merge is not None and st.count is not None, f"stage {name}: per-image needs merge+count"
+                assert st.merge is not None and st.count is not None, f"{name}: per-image needs merge+count"
                 n = st.count(**deps)
                 parts = []
                 for i in range(n):
