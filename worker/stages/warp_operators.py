@@ -41,25 +41,14 @@ log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
-class Config:
-    cell_size: float = 10.0
-    """Grid cell edge (pixels). Smaller: more vertices/triangles, more storage; larger: stiffer warp."""
+class Config(WarpParams):
+    """The stage's options: every field of worker.warp_math.WarpParams (documented there), with the
+    product's measured defaults where they differ from the thesis's (see the module docstring)."""
+
     data_weight: float = 16.0
     """wp, weight of the reprojection term (thesis: 4; 16 measured better, see the module docstring)."""
-    shape_weight: float = 1.0
-    """ws, weight of the triangle similarity term (thesis: 1)."""
-    regularizer_weight: float = 0.01
-    """λ per vertex, weak pull towards the samples' least-squares similarity (keeps N well conditioned)."""
     max_samples: int = 48
     """Cap on the samples per superpixel's operator (spatially stratified over the grid cells)."""
-    min_fit_spread_px: float = 1.0
-    """Samples whose RMS spread is below this (pixels) are treated as coincident (degenerate fit)."""
-    neighbor_samples: int = 8
-    """Samples of neighbouring superpixels a degenerate superpixel borrows for its similarity fit."""
-    interpolation: str = "bilinear"
-    """"bilinear" (cell) or "barycentric" (triangle) weights of a sample in the reprojection term."""
-    seed: int = 0
-    """Seed of the stratified sample selection."""
     max_depth_deviation: float = 0.1
     """Samples deviating from their superpixel's median depth by more than this fraction are not
     fitted (outliers / the far side of a straddled depth edge shear the grid); inf: fit all."""
