@@ -117,6 +117,7 @@ class FrameTargets:
         self.values: list[moderngl.Texture] = [self.final]
         self.work: list[tuple[moderngl.Texture, moderngl.Texture]] = []
         self.values_fbo: list[moderngl.Framebuffer | None] = [None]
+        self.level_depth: list[moderngl.Renderbuffer] = []  # hole masks of levels 1.. (see below)
         self.work_fbo: list[tuple[moderngl.Framebuffer, moderngl.Framebuffer]] = []
         for i, (w, h) in enumerate(self.levels):
             a = ctx.texture((w, h), 4, dtype="f4")
@@ -129,11 +130,18 @@ class FrameTargets:
                 fa.depth_mask = fb.depth_mask = False
                 self.work_fbo.append((fa, fb))
             else:
+                # coarser levels: the restrict pass writes the values, both work textures and the
+                # level's hole mask as depth (0 known, 1 hole); prolong and Jacobi then run on holes only
                 v = ctx.texture((w, h), 4, dtype="f4")
                 v.filter = (moderngl.NEAREST, moderngl.NEAREST)
+                zb = ctx.depth_renderbuffer((w, h))
+                self.level_depth.append(zb)
                 self.values.append(v)
-                self.values_fbo.append(ctx.framebuffer([v]))
-                self.work_fbo.append((ctx.framebuffer([a]), ctx.framebuffer([b])))
+                self.values_fbo.append(ctx.framebuffer([v, a, b], zb))
+                fa = ctx.framebuffer([a], zb)
+                fb = ctx.framebuffer([b], zb)
+                fa.depth_mask = fb.depth_mask = False
+                self.work_fbo.append((fa, fb))
         self.samples = ctx.query(samples=True)
 
     def release(self) -> None:
@@ -141,7 +149,7 @@ class FrameTargets:
             layer.release()
         objs: list[object] = [self.blend_fbo, self.compose_fbo, self.final_fbo, self.final, self.hole_depth]
         objs += [f for f in self.values_fbo if f is not None]  # (queries have no release)
-        objs += self.values[1:]
+        objs += self.values[1:] + self.level_depth
         for pair in self.work + self.work_fbo:
             objs += list(pair)
         for o in objs:
@@ -206,13 +214,6 @@ class PoissonPass:
         set_uniform(self.programs.jacobi_fine, "known", 1)
         set_uniform(self.programs.compose, "u", 0)
 
-    def _level_depth(self, level: int) -> None:
-        """Depth-test the finest level's passes against the hole mask; coarser levels run everywhere."""
-        if level == 0:
-            self.ctx.enable(moderngl.DEPTH_TEST)
-        else:
-            self.ctx.disable(moderngl.DEPTH_TEST)
-
     def _draw(self, name: str, fbo: moderngl.Framebuffer) -> None:
         fbo.use()
         self.programs.fullscreen[name].render(moderngl.TRIANGLES, vertices=3)
@@ -225,10 +226,7 @@ class PoissonPass:
         a, b = targets.work[level]
         fa, fb = targets.work_fbo[level]
         if fine:
-            self.ctx.enable(moderngl.DEPTH_TEST)
             targets.final.use(1)
-        else:
-            self.ctx.disable(moderngl.DEPTH_TEST)
         name = "jacobi_fine" if fine else "jacobi"
         cur = src
         for _ in range(iterations):
@@ -239,18 +237,25 @@ class PoissonPass:
         return cur
 
     def run(self, targets: FrameTargets, iterations: int, coarse_iterations: int) -> None:
-        """Fill the holes of the blended image `targets.final` (a = 0 there) in place."""
-        self.ctx.disable(moderngl.DEPTH_TEST | moderngl.BLEND)
+        """Fill the holes of the blended image `targets.final` (a = 0 there) in place.
+
+        Every prolong, Jacobi and compose pass is depth-tested ("<", fragments at 0.5) against its
+        level's hole mask (level 0: the blend pass's coverage; coarser: written by the restrict pass),
+        so it shades the hole pixels only; known pixels hold their values in all textures."""
+        self.ctx.disable(moderngl.BLEND)
+        self.ctx.enable(moderngl.DEPTH_TEST)
         n = len(targets.levels)
-        self.ctx.depth_func = "<"
+        self.ctx.depth_func = "1"  # restrict: writes every pixel's value and hole mask
         for lvl in range(1, n):
-            self._level_depth(lvl)
             targets.values[lvl - 1].use(0)
             fbo = targets.values_fbo[lvl]
             assert fbo is not None
             self._draw("restrict", fbo)
+        self.ctx.depth_func = "<"
         if n == 1:  # a tiny image: full sweeps from the blended image (holes start at 0)
+            self.ctx.disable(moderngl.DEPTH_TEST)  # the pass reads and writes known pixels too
             u = self._jacobi(targets, 0, targets.final, max(coarse_iterations, 1), fine=False)
+            self.ctx.enable(moderngl.DEPTH_TEST)
         else:
             u = self._jacobi(targets, n - 1, targets.values[n - 1], coarse_iterations, fine=False)
             for lvl in range(n - 2, -1, -1):
@@ -258,10 +263,8 @@ class PoissonPass:
                 fa, _ = targets.work_fbo[lvl]
                 u.use(0)
                 targets.values[lvl].use(1)
-                self._level_depth(lvl)
                 self._draw("prolong", fa)
                 u = self._jacobi(targets, lvl, a, iterations, fine=lvl == 0)
-        self._level_depth(0)
         u.use(0)
         self._draw("compose", targets.compose_fbo)
         self.ctx.disable(moderngl.DEPTH_TEST)

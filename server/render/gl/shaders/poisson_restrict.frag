@@ -1,7 +1,12 @@
 #version 330
-// Pass 3 (hole filling), restriction: mean of the known 2x2 children (a = known flag).
+// Pass 3 (hole filling), restriction: mean of the known 2x2 children (a = known flag). The value goes
+// to this level's values texture and both work textures (their known pixels are never rewritten: the
+// prolong and Jacobi passes of this level run on its hole pixels only); depth 0 where known, 1 where a
+// hole, so those passes (depth 0.5, test "<") are culled to the holes.
 uniform sampler2D fine;
 layout(location = 0) out vec4 out_value;
+layout(location = 1) out vec4 out_work_a;
+layout(location = 2) out vec4 out_work_b;
 void main() {
     ivec2 p = ivec2(gl_FragCoord.xy);
     ivec2 fs = textureSize(fine, 0);
@@ -17,5 +22,9 @@ void main() {
             }
         }
     }
-    out_value = m > 0.0 ? vec4(s / m, 1.0) : vec4(0.0);
+    vec4 r = m > 0.0 ? vec4(s / m, 1.0) : vec4(0.0);
+    out_value = r;
+    out_work_a = r;
+    out_work_b = r;
+    gl_FragDepth = m > 0.0 ? 0.0 : 1.0;
 }
