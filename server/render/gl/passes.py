@@ -149,7 +149,8 @@ class FrameTargets:
             layer.release()
         objs: list[object] = [self.blend_fbo, self.compose_fbo, self.final_fbo, self.final, self.hole_depth]
         objs += [f for f in self.values_fbo if f is not None]  # (queries have no release)
-        objs += self.values[1:] + self.level_depth
+        objs += self.values[1:]
+        objs += self.level_depth
         for pair in self.work + self.work_fbo:
             objs += list(pair)
         for o in objs:
