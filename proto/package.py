@@ -21,7 +21,9 @@ FORMAT_VERSION = 1
 
 # sample source codes (PackageImage.sample_source)
 SOURCE_SFM, SOURCE_MVS, SOURCE_SYNTH, SOURCE_SKY = 0, 1, 2, 3
-# superpixel flags (PackageImage.sp_flags), bit set
+# superpixel flags (PackageImage.sp_flags), bit set: TARGET too few reconstructed pixels, FILLED target
+# that received synthesized samples, HOLE target left without depth, SKY labelled sky, UNUSABLE no
+# sample at all (never drawn)
 SP_TARGET, SP_FILLED, SP_HOLE, SP_SKY, SP_UNUSABLE = 1, 2, 4, 8, 16
 
 

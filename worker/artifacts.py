@@ -13,10 +13,18 @@ from numpy.typing import NDArray
 
 from proto.cameras import Camera
 
-SOURCE_SFM = 0
-SOURCE_MVS = 1
-SOURCE_SYNTH = 2
-SOURCE_SKY = 3
+# Sample sources and superpixel flags are part of the package format: defined once, in proto.package.
+from proto.package import (  # noqa: F401  (re-exported for the stages)
+    SOURCE_MVS,
+    SOURCE_SFM,
+    SOURCE_SKY,
+    SOURCE_SYNTH,
+    SP_FILLED,
+    SP_HOLE,
+    SP_SKY,
+    SP_TARGET,
+    SP_UNUSABLE,
+)
 
 
 @dataclass
@@ -108,11 +116,8 @@ class Superpixels:
 
 # --- after superpixels (depth synthesis issue) --------------------------------------------------
 
-SP_TARGET = 1  # had too few reconstructed pixels
-SP_FILLED = 2  # target that received synthesized samples
-SP_HOLE = 4  # target left without depth after synthesis
-SP_SKY = 8  # labelled sky
-SP_UNUSABLE = 16  # no sample at all: never drawn
+# SP_TARGET: too few reconstructed pixels · SP_FILLED: target that received synthesized samples ·
+# SP_HOLE: target left without depth · SP_SKY: labelled sky · SP_UNUSABLE: no sample at all, never drawn.
 
 
 @dataclass
