@@ -67,6 +67,19 @@ class Server:
         return f"ws://127.0.0.1:{self.port}/v1/datasets/{dataset_id}/session?token={self.token}"
 
 
+def launch(storage: Path, port: int, env: dict[str, str], log: Path, *args: str) -> subprocess.Popen[bytes]:
+    """Start `ibr serve` on `port` with exactly `env` (nothing inherited), its output to `log`."""
+    command = [sys.executable, "-m", "proto.cli", "serve", "--port", str(port), "--storage", str(storage)]
+    with open(log, "wb") as out:
+        return subprocess.Popen(
+            [*command, *args],
+            cwd=REPO_ROOT,
+            env=env,
+            stdout=out,
+            stderr=subprocess.STDOUT,
+        )
+
+
 @contextlib.contextmanager
 def serve(
     storage: Path, token: str, *args: str, env: dict[str, str] | None = None, log_dir: Path | None = None
@@ -74,25 +87,7 @@ def serve(
     """`ibr serve` on a free port (uvicorn, real sockets), stopped afterwards."""
     port = free_port()
     log = (log_dir or storage.parent) / f"serve-{port}.log"
-    full_env = dict(os.environ, IBR_TOKENS=token, **(env or {}))
-    with open(log, "wb") as out:
-        proc = subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "proto.cli",
-                "serve",
-                "--port",
-                str(port),
-                "--storage",
-                str(storage),
-                *args,
-            ],
-            cwd=REPO_ROOT,
-            env=full_env,
-            stdout=out,
-            stderr=subprocess.STDOUT,
-        )
+    proc = launch(storage, port, dict(os.environ, IBR_TOKENS=token, **(env or {})), log, *args)
     try:
         wait_for_port(port, 60, proc)
         yield Server(f"http://127.0.0.1:{port}", port, token, proc, log)

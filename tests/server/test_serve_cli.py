@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import os
 import signal
-import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -17,7 +15,7 @@ import websockets.sync.client
 from server.core.config import Settings
 from server.serve_cli import seed_scene
 from server.storage import Storage
-from tests.server.live import REPO_ROOT, free_port, stop, synth_scene, wait_for_port
+from tests.server.live import free_port, launch, stop, synth_scene, wait_for_port
 from worker.tasks import make_tasks
 
 
@@ -36,28 +34,10 @@ def _children(pid: int) -> list[int]:
 
 @pytest.mark.slow
 def test_serve_without_tokens_prints_a_dev_token_that_works(tmp_path: Path) -> None:
-    port = free_port()
     env = {k: v for k, v in os.environ.items() if k != "IBR_TOKENS"}
     log = tmp_path / "serve.log"
-    with open(log, "wb") as out:
-        proc = subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "proto.cli",
-                "serve",
-                "--port",
-                str(port),
-                "--storage",
-                str(tmp_path / "st"),
-                "--workers",
-                "1",
-            ],
-            cwd=REPO_ROOT,
-            env=env,
-            stdout=out,
-            stderr=subprocess.STDOUT,
-        )
+    port = free_port()
+    proc = launch(tmp_path / "st", port, env, log, "--workers", "1")
     try:
         wait_for_port(port, 60, proc)
         time.sleep(0.2)
