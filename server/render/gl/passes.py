@@ -130,14 +130,15 @@ class FrameTargets:
                 fa.depth_mask = fb.depth_mask = False
                 self.work_fbo.append((fa, fb))
             else:
-                # coarser levels: the restrict pass writes the values, both work textures and the
-                # level's hole mask as depth (0 known, 1 hole); prolong and Jacobi then run on holes only
+                # coarser levels: the restrict pass writes the values and the level's hole mask as depth
+                # (0 known, 1 hole); prolong and Jacobi then run on holes only and read known pixels
+                # from the values (the work textures hold hole pixels only)
                 v = ctx.texture((w, h), 4, dtype="f4")
                 v.filter = (moderngl.NEAREST, moderngl.NEAREST)
                 zb = ctx.depth_renderbuffer((w, h))
                 self.level_depth.append(zb)
                 self.values.append(v)
-                self.values_fbo.append(ctx.framebuffer([v, a, b], zb))
+                self.values_fbo.append(ctx.framebuffer([v], zb))
                 fa = ctx.framebuffer([a], zb)
                 fb = ctx.framebuffer([b], zb)
                 fa.depth_mask = fb.depth_mask = False
@@ -209,6 +210,7 @@ class PoissonPass:
         self.programs = Programs.of(ctx)
         set_uniform(self.programs.prolong, "coarse", 0)
         set_uniform(self.programs.prolong, "values", 1)
+        set_uniform(self.programs.prolong, "coarse_values", 2)
         set_uniform(self.programs.restrict, "fine", 0)
         set_uniform(self.programs.jacobi, "u", 0)
         set_uniform(self.programs.jacobi_fine, "u", 0)
@@ -223,11 +225,12 @@ class PoissonPass:
         self, targets: FrameTargets, level: int, src: moderngl.Texture, iterations: int, fine: bool
     ) -> moderngl.Texture:
         """Ping-pong `iterations` sweeps starting from `src`; returns the texture holding the result.
-        `fine`: the finest level's hole-only variant that reads known pixels from the blended image."""
+        `fine`: the hole-only variant (depth-tested) that reads known pixels from the level's values
+        (level 0: the blended image); otherwise full sweeps (a tiny image's single level)."""
         a, b = targets.work[level]
         fa, fb = targets.work_fbo[level]
         if fine:
-            targets.final.use(1)
+            targets.values[level].use(1)
         name = "jacobi_fine" if fine else "jacobi"
         cur = src
         for _ in range(iterations):
@@ -242,7 +245,7 @@ class PoissonPass:
 
         Every prolong, Jacobi and compose pass is depth-tested ("<", fragments at 0.5) against its
         level's hole mask (level 0: the blend pass's coverage; coarser: written by the restrict pass),
-        so it shades the hole pixels only; known pixels hold their values in all textures."""
+        so it shades the hole pixels only; known pixels are read from the level's values."""
         self.ctx.disable(moderngl.BLEND)
         self.ctx.enable(moderngl.DEPTH_TEST)
         n = len(targets.levels)
@@ -258,14 +261,15 @@ class PoissonPass:
             u = self._jacobi(targets, 0, targets.final, max(coarse_iterations, 1), fine=False)
             self.ctx.enable(moderngl.DEPTH_TEST)
         else:
-            u = self._jacobi(targets, n - 1, targets.values[n - 1], coarse_iterations, fine=False)
+            u = self._jacobi(targets, n - 1, targets.values[n - 1], coarse_iterations, fine=True)
             for lvl in range(n - 2, -1, -1):
                 a, _ = targets.work[lvl]
                 fa, _ = targets.work_fbo[lvl]
                 u.use(0)
                 targets.values[lvl].use(1)
+                targets.values[lvl + 1].use(2)
                 self._draw("prolong", fa)
-                u = self._jacobi(targets, lvl, a, iterations, fine=lvl == 0)
+                u = self._jacobi(targets, lvl, a, iterations, fine=True)
         u.use(0)
         self._draw("compose", targets.compose_fbo)
         self.ctx.disable(moderngl.DEPTH_TEST)

@@ -1,8 +1,9 @@
 #version 330
-// Pass 3, one Jacobi sweep on the finest level. Runs on hole pixels only (depth-tested against the
-// blend pass's coverage); known neighbours are read from the blended 8-bit image, holes from u.
+// Pass 3, one Jacobi sweep on the holes of a level. Runs on hole pixels only (depth-tested against the
+// level's hole mask); known neighbours are read from `known`, holes from u.
 uniform sampler2D u;       // current hole values (RGBA32F)
-uniform sampler2D known;   // the blended image (RGBA8, a = 1 where covered)
+uniform sampler2D known;   // finest level: the blended image (RGBA8, a = 1 where covered); coarser
+                           // levels: the restricted values (RGBA32F, a = 1 where known)
 layout(location = 0) out vec4 out_value;
 
 vec3 neighbour(ivec2 q) {

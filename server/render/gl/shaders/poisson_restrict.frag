@@ -1,12 +1,9 @@
 #version 330
-// Pass 3 (hole filling), restriction: mean of the known 2x2 children (a = known flag). The value goes
-// to this level's values texture and both work textures (their known pixels are never rewritten: the
-// prolong and Jacobi passes of this level run on its hole pixels only); depth 0 where known, 1 where a
-// hole, so those passes (depth 0.5, test "<") are culled to the holes.
+// Pass 3 (hole filling), restriction: mean of the known 2x2 children (a = known flag). Depth 0 where
+// known, 1 where a hole: this level's prolong and Jacobi passes (depth 0.5, test "<") run on its holes
+// only, and read known pixels from this values texture.
 uniform sampler2D fine;
 layout(location = 0) out vec4 out_value;
-layout(location = 1) out vec4 out_work_a;
-layout(location = 2) out vec4 out_work_b;
 void main() {
     ivec2 p = ivec2(gl_FragCoord.xy);
     ivec2 fs = textureSize(fine, 0);
@@ -22,9 +19,6 @@ void main() {
             }
         }
     }
-    vec4 r = m > 0.0 ? vec4(s / m, 1.0) : vec4(0.0);
-    out_value = r;
-    out_work_a = r;
-    out_work_b = r;
+    out_value = m > 0.0 ? vec4(s / m, 1.0) : vec4(0.0);
     gl_FragDepth = m > 0.0 ? 0.0 : 1.0;
 }
