@@ -119,8 +119,8 @@ class RenderConfig:
     """Relative median-depth difference under which a neighbour counts as "close"."""
     matte_depth_push: float = 0.05
     """Matte-extension fragments are depth-tested as if `1 + push` times farther, so real pixels of
-    the neighbour win where both exist and the extension only fills cracks (0.02 → 0.05: +0.001 SSIM
-    on fountain-P11 / Herz-Jesus-P8 leave-one-out, PSNR not lower; docs/benchmarks.md)."""
+    the neighbour win where both exist and the extension only fills cracks (0.02 → 0.05: +0.0007–0.0011
+    leave-one-out SSIM on the three real scenes, PSNR not lower; docs/benchmarks.md "The bars")."""
     blend_epsilon: float = 1e-3
     """Blend weights (ULR style, best 2 of the candidates): w_i = (1 − p_i/p_3) / (p_i + ε) with p the
     angular penalty in radians and p_3 the third-best penalty (∞ if fewer than 3 cover the pixel)."""
