@@ -14,7 +14,7 @@ import moderngl
 import numpy as np
 
 from server.render.baselines.common import to_frame
-from server.render.baselines.nearest import MODE, NearestConfig, _planes, plane_homography
+from server.render.baselines.nearest import MODE, NearestConfig, _planes, nearest_two, plane_homography
 from server.render.engine import Frame, RendererState, RenderRequest
 from server.render.gl.passes import set_uniform, write_uniform
 
@@ -78,16 +78,12 @@ def render_nearest_gl(
     cam = request.camera
     images = state.package.images
     planes = _planes(state, config)
-    candidates = [i for i in range(len(images)) if i not in request.exclude]
-    dists = np.array([np.linalg.norm(images[i].camera.center - cam.center) for i in candidates])
-    order = np.lexsort((np.array(candidates), dists))[:2] if candidates else np.zeros(0, int)
-    chosen = [candidates[j] for j in order]
+    chosen, d = nearest_two(images, cam, request.exclude)
     layers = []
     for i in chosen:
         hom = plane_homography(cam, images[i].camera, planes[i])
         if hom is not None:
             layers.append((i, *hom))
-    d = dists[order] if len(order) else np.zeros(0)
     w0 = 1.0 if len(d) < 2 or d.sum() <= 1e-12 else float(d[1] / d.sum())
     if len(layers) == 1 and len(chosen) == 2 and layers[0][0] != chosen[0]:
         w0 = 1.0

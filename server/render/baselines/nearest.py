@@ -169,6 +169,17 @@ def _planes(state: RendererState, config: NearestConfig) -> list[Plane]:
     return planes
 
 
+def nearest_two(images: list[PackageImage], cam: Camera, exclude: frozenset[int]) -> tuple[list[int], F64]:
+    """The (at most) two usable photos whose centres are nearest the novel camera's, nearest first
+    (ties by index), and their distances."""
+    candidates = [i for i in range(len(images)) if i not in exclude]
+    if not candidates:
+        return [], np.zeros(0)
+    dists = np.array([np.linalg.norm(images[i].camera.center - cam.center) for i in candidates])
+    order = np.lexsort((np.array(candidates), dists))[:2]
+    return [candidates[j] for j in order], dists[order]
+
+
 def render_nearest(
     state: RendererState, request: RenderRequest, config: NearestConfig = NearestConfig()
 ) -> Frame:
@@ -178,16 +189,12 @@ def render_nearest(
     images = state.package.images
     planes = _planes(state, config)
     t_setup = time.perf_counter()
-    candidates = [i for i in range(len(images)) if i not in request.exclude]
+    chosen, d = nearest_two(images, cam, request.exclude)
     n_px = cam.width * cam.height
-    if not candidates:
+    if not chosen:
         return to_frame(
             np.zeros((n_px, 3), np.float32), np.zeros(n_px, bool), cam, {"cameras_used": [], "timings_ms": {}}
         )
-    dists = np.array([np.linalg.norm(images[i].camera.center - cam.center) for i in candidates])
-    order = np.lexsort((np.array(candidates), dists))[:2]
-    chosen = [candidates[j] for j in order]
-    d = dists[order]
     colors, valids = [], []
     for i in chosen:
         col, inside = warp_through_plane(images[i].photo, cam, images[i].camera, planes[i])
