@@ -454,25 +454,10 @@ def write_side_by_side(path: Path, panels: list[tuple[str, NDArray[np.uint8]]]) 
     for label, img in panels:
         tile = cv2.cvtColor(np.ascontiguousarray(img), cv2.COLOR_RGB2BGR)
         scale = max(0.4, tile.shape[0] / 600)
-        cv2.putText(
-            tile,
-            label,
-            (8, int(24 * scale) + 4),
-            cv2.FONT_HERSHEY_SIMPLEX,
-            0.7 * scale,
-            (0, 0, 0),
-            int(4 * scale) + 1,
-            cv2.LINE_AA,
-        )
-        cv2.putText(
-            tile,
-            label,
-            (8, int(24 * scale) + 4),
-            cv2.FONT_HERSHEY_SIMPLEX,
-            0.7 * scale,
-            (255, 255, 255),
-            max(1, int(1.5 * scale)),
-            cv2.LINE_AA,
-        )
+        # a thick dark outline, then the light text over it: readable on any background
+        strokes = (((0, 0, 0), int(4 * scale) + 1), ((255, 255, 255), max(1, int(1.5 * scale))))
+        for colour, thickness in strokes:
+            cv2.putText(tile, label, (8, int(24 * scale) + 4), cv2.FONT_HERSHEY_SIMPLEX, 0.7 * scale,
+                        colour, thickness, cv2.LINE_AA)
         tiles.append(tile)
     cv2.imwrite(str(path), np.concatenate(tiles, axis=1))

@@ -55,8 +55,8 @@ async function errorFromResponse(resp) {
   return new ApiError(resp.status, detail);
 }
 
-/** fetch() with auth; returns parsed JSON (or null for 204); throws ApiError on HTTP errors. */
-export async function apiJson(method, path, body) {
+/** fetch() with auth and an optional JSON body; throws ApiError on HTTP errors. */
+async function authedFetch(method, path, body) {
   const init = { method, headers: authHeaders() };
   if (body !== undefined) {
     init.headers["Content-Type"] = "application/json";
@@ -64,6 +64,12 @@ export async function apiJson(method, path, body) {
   }
   const resp = await fetch(path, init);
   if (!resp.ok) throw await errorFromResponse(resp);
+  return resp;
+}
+
+/** fetch() with auth; returns parsed JSON (or null for 204); throws ApiError on HTTP errors. */
+export async function apiJson(method, path, body) {
+  const resp = await authedFetch(method, path, body);
   if (resp.status === 204) return null;
   const text = await resp.text();
   return text ? JSON.parse(text) : null;
@@ -71,14 +77,7 @@ export async function apiJson(method, path, body) {
 
 /** fetch() with auth returning a Blob (thumbnails, MP4s); throws ApiError on HTTP errors. */
 export async function apiBlob(method, path, body) {
-  const init = { method, headers: authHeaders() };
-  if (body !== undefined) {
-    init.headers["Content-Type"] = "application/json";
-    init.body = JSON.stringify(body);
-  }
-  const resp = await fetch(path, init);
-  if (!resp.ok) throw await errorFromResponse(resp);
-  return resp.blob();
+  return (await authedFetch(method, path, body)).blob();
 }
 
 /**
