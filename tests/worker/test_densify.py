@@ -151,14 +151,20 @@ def test_synthetic_street_depth_matches_ground_truth(tmp_path) -> None:
     from PIL import Image
 
     from worker.artifacts import SOURCE_MVS
-    from worker.build import make_pipeline
+    from worker.build import BuildConfig, make_pipeline
 
     synth_cli = pytest.importorskip("worker.synthetic.cli", reason="synthetic simulator not available")
     spec = tmp_path / "spec.json"
     spec.write_text(json.dumps({"preset": "street", "n_novel_on_path": 0, "novel_off_path": []}))
     scene = tmp_path / "street"
     assert synth_cli.main([str(spec), str(scene)]) == 0
-    pipe = make_pipeline(scene / "images", tmp_path / "out", scene / "cameras.json", until="depth_samples")
+    # One pycolmap thread: multi-threaded SIFT/matching is not deterministic (the triangulated points,
+    # hence the sweep's depth range, vary from run to run), and this test must give the same answer.
+    config = BuildConfig()
+    config.set("calibrate.num_threads=1")
+    pipe = make_pipeline(
+        scene / "images", tmp_path / "out", scene / "cameras.json", config=config, until="depth_samples"
+    )
     res = pipe.run(until="depth_samples")
     rel, tree_cover = [], []
     for i, name in enumerate(res["ingest"].names):
