@@ -41,7 +41,7 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import lru_cache
 from typing import Any
 
@@ -84,6 +84,13 @@ class WarpParams:
     """Samples whose depth differs from their superpixel's median sample depth by more than this
     fraction of it are not fitted (outliers, or the far side of a depth edge the superpixel straddles:
     fitting them shears the whole grid). Needs the sample depths; inf keeps every sample."""
+    seam_samples: int = 0
+    """Extra samples per superpixel taken from its neighbours: samples of other superpixels within
+    `seam_radius` px of its region whose depth is within `max_depth_deviation` (10 % if that is off)
+    of its median. They enter the reprojection term, so two adjacent superpixels on one surface are
+    pulled to the same place where they meet (fewer seams); 0 = the thesis's own-samples-only fit."""
+    seam_radius: float = 3.0
+    """How far (px, Euclidean) outside its region a superpixel looks for seam samples."""
 
     def validate(self) -> None:
         """Raise ValueError with the offending field when a parameter is out of range."""
@@ -99,6 +106,8 @@ class WarpParams:
             raise ValueError(f"interpolation must be one of {INTERPOLATIONS}, got {self.interpolation!r}")
         if not self.max_depth_deviation > 0:
             raise ValueError(f"max_depth_deviation must be > 0 (inf: off), got {self.max_depth_deviation}")
+        if self.seam_samples < 0 or not (math.isfinite(self.seam_radius) and self.seam_radius > 0):
+            raise ValueError("seam_samples must be >= 0 and seam_radius a positive number of pixels")
 
 
 # --- grids ------------------------------------------------------------------------------------------
@@ -201,30 +210,62 @@ def assign_samples(labels: NDArray[np.integer], xy: NDArray[np.floating]) -> NDA
     return sp
 
 
+def median_sample_depth(sample_sp: NDArray[np.int64], depth: NDArray[np.float64],
+                        n_superpixels: int) -> NDArray[np.float64]:
+    """(S,) median depth of each superpixel's samples (finite depths of samples with sample_sp ≥ 0);
+    NaN where a superpixel has none."""
+    ok = (sample_sp >= 0) & np.isfinite(depth)
+    sp, z = sample_sp[ok], depth[ok]
+    med = np.full(n_superpixels, np.nan)
+    if len(z) == 0:
+        return med
+    order = np.lexsort((z, sp))
+    sp_o, z_o = sp[order], z[order]
+    first = np.searchsorted(sp_o, np.arange(n_superpixels), side="left")
+    count = np.searchsorted(sp_o, np.arange(n_superpixels), side="right") - first
+    lo = z_o[np.minimum(first + np.maximum(count - 1, 0) // 2, len(z_o) - 1)]
+    hi = z_o[np.minimum(first + count // 2, len(z_o) - 1)]
+    return np.where(count > 0, 0.5 * (lo + hi), np.nan)
+
+
 def reject_depth_outliers(sample_sp: NDArray[np.int64], depth: NDArray[np.float64], n_superpixels: int,
                           tolerance: float) -> NDArray[np.int64]:
     """`sample_sp` with −1 for samples whose depth is non-finite or differs from the median depth of
     their superpixel's samples by more than `tolerance` × that median (a superpixel keeps at least
     the samples at its median)."""
     out = sample_sp.copy()
-    valid = np.flatnonzero(sample_sp >= 0)
-    if len(valid) == 0:
-        return out
-    fin = np.isfinite(depth[valid])
-    out[valid[~fin]] = -1
-    valid = valid[fin]
-    sp, z = sample_sp[valid], depth[valid]
-    order = np.lexsort((z, sp))
-    sp_o = sp[order]
-    first = np.searchsorted(sp_o, np.arange(n_superpixels), side="left")
-    last = np.searchsorted(sp_o, np.arange(n_superpixels), side="right")
-    count = last - first
-    z_o = z[order]
-    lo = z_o[np.minimum(first + np.maximum(count - 1, 0) // 2, len(z_o) - 1)]
-    hi = z_o[np.minimum(first + count // 2, len(z_o) - 1)]
-    med = 0.5 * (lo + hi)
-    out[valid[np.abs(z - med[sp]) > tolerance * np.abs(med[sp])]] = -1
+    out[(sample_sp >= 0) & ~np.isfinite(depth)] = -1
+    med = median_sample_depth(out, depth, n_superpixels)
+    valid = np.flatnonzero(out >= 0)
+    m = med[out[valid]]
+    out[valid[np.abs(depth[valid] - m) > tolerance * np.abs(m)]] = -1
     return out
+
+
+def seam_candidates(labels: NDArray[np.integer], xy: NDArray[np.float64], sample_sp: NDArray[np.int64],
+                    median: NDArray[np.float64], depth: NDArray[np.float64], radius: float,
+                    tolerance: float) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """(sample, superpixel) pairs for seam samples: superpixel s ≠ the sample's own has a pixel within
+    `radius` px of the sample's pixel, and the sample's depth is within `tolerance` × s's median.
+    Returns (sample indices, superpixels), each pair once."""
+    h, w = labels.shape
+    own = np.flatnonzero(sample_sp >= 0)
+    if len(own) == 0 or h == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    px = np.rint(xy[own, 0]).astype(np.int64)
+    py = np.rint(xy[own, 1]).astype(np.int64)
+    r = int(math.floor(radius))
+    offsets = [(dx, dy) for dy in range(-r, r + 1) for dx in range(-r, r + 1)
+               if 0 < dx * dx + dy * dy <= radius * radius]
+    cand = np.stack([labels[np.clip(py + dy, 0, h - 1), np.clip(px + dx, 0, w - 1)] for dx, dy in offsets],
+                    axis=1).astype(np.int64)
+    m = np.broadcast_to(own[:, None], cand.shape).reshape(-1)
+    s = cand.reshape(-1)
+    pairs = np.unique(np.stack([m, s], axis=1), axis=0)
+    m, s = pairs[:, 0], pairs[:, 1]
+    med = median[s]
+    ok = (s != sample_sp[m]) & np.isfinite(med) & (np.abs(depth[m] - med) <= tolerance * np.abs(med))
+    return m[ok], s[ok]
 
 
 def select_samples(sample_sp: NDArray[np.int64], xy: NDArray[np.float64], origin: NDArray[np.float64],
@@ -262,6 +303,32 @@ def select_samples(sample_sp: NDArray[np.int64], xy: NDArray[np.float64], origin
     offsets = np.zeros(S + 1, np.int64)
     np.cumsum(counts, out=offsets[1:])
     return chosen, offsets
+
+
+def add_seam_samples(labels: NDArray[np.integer], xy: NDArray[np.float64], sample_sp: NDArray[np.int64],
+                     depth: NDArray[np.float64], origin: NDArray[np.float64], shape: NDArray[np.int32],
+                     chosen: NDArray[np.int64], offsets: NDArray[np.int64],
+                     params: WarpParams) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """Each superpixel's chosen own samples followed by up to `seam_samples` of its neighbours'
+    (see WarpParams.seam_samples), stratified over its grid cells like its own. Superpixels without
+    own samples get none (they stay unusable)."""
+    S = len(shape)
+    tol = params.max_depth_deviation if math.isfinite(params.max_depth_deviation) else 0.1
+    m, s = seam_candidates(labels, xy, sample_sp, median_sample_depth(sample_sp, depth, S), depth,
+                           params.seam_radius, tol)
+    has_own = np.diff(offsets) > 0
+    keep = has_own[s]
+    m, s = m[keep], s[keep]
+    seam_params = replace(params, max_samples=params.seam_samples)
+    extra, extra_off = select_samples(s, xy[m], origin, shape, seam_params)
+    extra = m[extra]
+    n_own, n_extra = np.diff(offsets), np.diff(extra_off)
+    new_off = np.zeros(S + 1, np.int64)
+    np.cumsum(n_own + n_extra, out=new_off[1:])
+    out = np.empty(int(new_off[-1]), np.int64)
+    out[np.repeat(new_off[:-1], n_own) + _ranges(n_own)] = chosen
+    out[np.repeat(new_off[:-1] + n_own, n_extra) + _ranges(n_extra)] = extra
+    return out, new_off
 
 
 def _spread(z: NDArray[np.complex128]) -> float:
@@ -313,6 +380,10 @@ def compute_image_warp(labels: NDArray[np.integer], sample_xy: NDArray[np.floati
         sample_sp = reject_depth_outliers(sample_sp, np.asarray(sample_depth, np.float64).reshape(-1), S,
                                           params.max_depth_deviation)
     chosen, own_off = select_samples(sample_sp, xy, origin, shape, params)
+    if params.seam_samples > 0 and sample_depth is not None:
+        depth = np.asarray(sample_depth, np.float64).reshape(-1)
+        chosen, own_off = add_seam_samples(labels, xy, sample_sp, depth, origin, shape, chosen, own_off,
+                                           params)
     n_own = np.diff(own_off)
     no_samples = (shape[:, 0] > 0) & (n_own == 0)
     shape[no_samples] = 0

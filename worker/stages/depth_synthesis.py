@@ -53,6 +53,7 @@ from worker.artifacts import (
 )
 from worker.descriptors import chi2_matrix, chi2_pairs, lab_histograms
 from worker.pipeline import Stage
+from worker.surround_plane import plane_depths
 
 log = logging.getLogger(__name__)
 
@@ -87,6 +88,14 @@ class Config:
     """‖x−y‖ is clamped below at this many pixels in the interpolation weights (a sample on the pixel)."""
     seed: int = 0
     """Seed of the random pixel choice (the image index is mixed in): builds are deterministic."""
+    plane_tolerance: float = 0.02
+    """A filled target whose reconstructed neighbours surround it and share one plane within this
+    relative inverse-depth error takes its depth from that plane (worker.surround_plane); 0 = off
+    (the thesis's interpolation only)."""
+    plane_min_neighbors: int = 3
+    """Reconstructed superpixels needed around a target for the plane test."""
+    plane_rings: int = 4
+    """Adjacency steps from the target within which those superpixels are looked for."""
 
 
 # --- small vectorised helpers --------------------------------------------------------------------
@@ -236,6 +245,7 @@ def synthesize_image(image: NDArray[np.uint8], sp: ImageSuperpixels, samples: Im
     filled = np.zeros(n, dtype=bool)
     synth_xy: list[FloatArray] = []
     synth_d: list[FloatArray] = []
+    synth_sp: list[IntArray] = []
     iterations = 0
     if targets.size and has_depth.any():
         hist = lab_histograms(image, labels, config.histogram_bins, n)
@@ -275,11 +285,28 @@ def synthesize_image(image: NDArray[np.uint8], sp: ImageSuperpixels, samples: Im
                 break
             synth_xy.extend(new_xy)
             synth_d.extend(new_d)
+            synth_sp.extend(new_sp)
             sources = _Sources(np.concatenate([sources.xy, *new_xy]), np.concatenate([sources.depth, *new_d]),
                                np.concatenate([sources.sp, *new_sp]))
             has_depth[np.concatenate(new_sp)] = True
             if not pending.any():
                 break
+
+    n_plane = 0
+    if config.plane_tolerance > 0 and synth_d:
+        rec_xy, rec_d = xy_all[src_ok], np.asarray(samples.depth, dtype=np.float64)[src_ok]
+        order, rec_off = _csr(sample_sp[src_ok], n)
+        rec_xy, rec_d = rec_xy[order], rec_d[order]
+        adj = np.asarray(sp.adjacency, dtype=np.int64).reshape(-1, 2)
+        for k, (x, t_sp) in enumerate(zip(synth_xy, synth_sp, strict=True)):
+            t = int(t_sp[0])
+            members = pixels[pix_off[t]:pix_off[t + 1]]
+            center = np.array([np.mean(members % w), np.mean(members // w)], np.float64)
+            z = plane_depths(t, x, center, adj, rec_xy, rec_d, rec_off, config.plane_tolerance,
+                             config.plane_min_neighbors, config.plane_rings)
+            if z is not None:
+                synth_d[k] = z
+                n_plane += 1
 
     hole = target & ~filled
     flags[filled] |= SP_FILLED
@@ -311,6 +338,7 @@ def synthesize_image(image: NDArray[np.uint8], sp: ImageSuperpixels, samples: Im
         "sky_superpixels": float((flags & SP_SKY > 0).sum()),
         "unusable": float((flags & SP_UNUSABLE > 0).sum()),
         "synthesized_samples": float(n_synth),
+        "plane_filled": float(n_plane),
         "iterations": float(iterations),
         "filled_fraction": float(filled.sum() / n_targets) if n_targets else 1.0,
         "time_s": time.perf_counter() - t0,
@@ -406,7 +434,8 @@ def _merge(config: Config, parts: list[tuple[ImageSynthesis, dict[str, float]]],
     images = [p[0] for p in parts]
     per = [p[1] for p in parts]
     totals = {k: float(sum(s[k] for s in per)) for k in ("targets", "filled", "holes", "sky_superpixels",
-                                                         "unusable", "synthesized_samples")}
+                                                         "unusable", "synthesized_samples",
+                                                         "plane_filled")}
     totals["filled_fraction"] = totals["filled"] / totals["targets"] if totals["targets"] else 1.0
     times = [s["time_s"] for s in per]
     totals["time_per_image_median_s"] = float(np.median(times)) if times else 0.0
@@ -419,4 +448,4 @@ def _merge(config: Config, parts: list[tuple[ImageSynthesis, dict[str, float]]],
 def stage(config: Config) -> Stage:
     return Stage(name="depth_synthesis", config=config,
                  deps=("ingest", "calibrate", "depth_samples", "superpixels", "sky"),
-                 per_image=_per_image, merge=_merge, count=_count, version="2")
+                 per_image=_per_image, merge=_merge, count=_count, version="3")

@@ -14,6 +14,12 @@ Version 3 (render-quality helper): data_weight 4 → 16, max_samples 24 → 48 a
 (max_depth_deviation 0.1) — a superpixel's samples on the far side of a depth edge no longer shear its
 grid. fountain-P11 leave-one-out, views 3 and 7 (`ours`, operators refitted on the same samples):
 SSIM 0.8208 → 0.8294, PSNR 25.35 → 25.44 dB; operators ~5.8 MB per 768×512 image (was ~2.9).
+
+Version 4: up to 16 seam samples per superpixel (WarpParams.seam_samples: close-depth samples of its
+neighbours within 3 px, so adjacent superpixels of one surface meet where they should) and at most
+32 own samples (48 measured no better once seam samples are in; keeps the package within 8 MB per
+image). entry-P10 leave-one-out views 4–7, `ours`, with depth_synthesis v3: SSIM 0.7959 → 0.8023
+(32 + 16) / 0.8025 (48 + 16); package 6.4 → 7.3 MB per image (docs/benchmarks.md, "Round 4").
 """
 
 from __future__ import annotations
@@ -47,8 +53,10 @@ class Config(WarpParams):
 
     data_weight: float = 16.0
     """wp, weight of the reprojection term (thesis: 4; 16 measured better, see the module docstring)."""
-    max_samples: int = 48
-    """Cap on the samples per superpixel's operator (spatially stratified over the grid cells)."""
+    max_samples: int = 32
+    """Cap on the own samples per superpixel's operator (spatially stratified over the grid cells)."""
+    seam_samples: int = 16
+    """Cap on the neighbours' samples added per superpixel (see WarpParams.seam_samples)."""
     max_depth_deviation: float = 0.1
     """Samples deviating from their superpixel's median depth by more than this fraction are not
     fitted (outliers / the far side of a straddled depth edge shear the grid); inf: fit all."""
@@ -115,4 +123,4 @@ def _merge(config: Config, parts: list[tuple[ImageWarp, dict[str, float]]], **_:
 def stage(config: Config) -> Stage:
     return Stage(name="warp_operators", config=config,
                  deps=("ingest", "calibrate", "superpixels", "depth_synthesis"),
-                 per_image=_per_image, merge=_merge, count=_count, version="3")
+                 per_image=_per_image, merge=_merge, count=_count, version="4")
