@@ -9,7 +9,11 @@ variants alike. Printed: min and median process CPU ms (all threads) per 4-layer
 (each removes one part of the real shader; only "full" computes the right image):
 full · no_fragdepth (depth from the interpolated position: early depth test) · no_matte (no matte
 fetch, nothing discarded) · no_photo (constant colour instead of the bilinear photo sample) ·
-const (constant output, no texture, no discard, no gl_FragDepth).
+const (constant output, no texture, no discard, no gl_FragDepth) · photo_only (the least a textured
+renderer must do: the bilinear photo sample, depth from the vertex shader, early depth test; no
+matte) · floor (the bench_render.py floor's pass-through: no depth test, constant colour). Wall ms
+(min, median) are printed beside the CPU ms: photo_only − floor is a lower bound on what texturing
+these triangles costs on this machine, whatever the rest of the renderer does.
 """
 
 from __future__ import annotations
@@ -27,7 +31,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from bench_render import DEFAULT_PACKAGE, path_poses  # noqa: E402
+from bench_render import DEFAULT_PACKAGE, PASSTHROUGH_FS, PASSTHROUGH_VS, path_poses  # noqa: E402
 
 from proto.package import read_package  # noqa: E402
 
@@ -50,7 +54,24 @@ def variants(fs: str) -> dict[str, str]:
         "no_matte": fs.replace(matte, "ivec4 m = ivec4(v_sp);"),
         "no_photo": fs.replace(photo, "vec3(0.5)"),
         "const": const,
+        "photo_only": fs.replace(depth, "").replace(matte, "ivec4 m = ivec4(v_sp);"),
+        "floor": PASSTHROUGH_FS,
     }
+
+
+def vertex_shader(vs: str, name: str) -> str:
+    """The vertex shader of a variant: photo_only takes its depth from the vertex (early depth test);
+    floor is bench_render.py's pass-through."""
+    if name == "floor":
+        return PASSTHROUGH_VS
+    if name != "photo_only":
+        return vs
+    pos = "gl_Position = vec4(2.0 * (in_pos + 0.5) / out_size - 1.0, 0.0, 1.0);"
+    if pos not in vs:
+        raise RuntimeError("warp.vert changed: update vertex_shader()")
+    return vs.replace("uniform vec2 out_size;", "uniform vec2 out_size;\nuniform float near;").replace(
+        pos, "gl_Position = vec4(2.0 * (in_pos + 0.5) / out_size - 1.0, 1.0 - 2.0 * near / in_z, 1.0);"
+    )
 
 
 def run(package_path: str, n_poses: int, reps: int) -> dict[str, object]:
@@ -65,10 +86,11 @@ def run(package_path: str, n_poses: int, reps: int) -> dict[str, object]:
     poses = path_poses(package, n_poses + 2, 800, 600)[1:-1]
     vs = shader_source("warp.vert")
     out: dict[str, list[float]] = {}
+    wall: dict[str, list[float]] = {}
     with gl_lock() as ctx:
         progs = {}
         for name, fs in variants(shader_source("warp.frag")).items():
-            prog = ctx.program(vertex_shader=vs, fragment_shader=fs)
+            prog = ctx.program(vertex_shader=vertex_shader(vs, name), fragment_shader=fs)
             vaos = {}
             for i in range(len(package.images)):
                 b = gl.image_buffers(i)
@@ -96,11 +118,14 @@ def run(package_path: str, n_poses: int, reps: int) -> dict[str, object]:
                                    ("photo", 0), ("matte", 1)):
                         if u in prog:
                             prog[u].value = val  # type: ignore[union-attr]
-                    ctx.enable(moderngl.DEPTH_TEST)
+                    if name == "floor":
+                        ctx.disable(moderngl.DEPTH_TEST)
+                    else:
+                        ctx.enable(moderngl.DEPTH_TEST)
                     ctx.disable(moderngl.BLEND)
                     ctx.depth_func = "<"
                     ctx.finish()
-                    c0 = time.process_time()
+                    c0, w0 = time.process_time(), time.perf_counter()
                     for k, i in enumerate(cams[:4]):
                         layer = targets.layers[k]
                         layer.fbo.use()
@@ -113,6 +138,7 @@ def run(package_path: str, n_poses: int, reps: int) -> dict[str, object]:
                         vaos[i].render(moderngl.TRIANGLES)
                     ctx.finish()
                     out.setdefault(name, []).append((time.process_time() - c0) * 1e3)
+                    wall.setdefault(name, []).append((time.perf_counter() - w0) * 1e3)
     renderer.close()
     return {
         "package": package_path,
@@ -120,6 +146,8 @@ def run(package_path: str, n_poses: int, reps: int) -> dict[str, object]:
         "reps": reps,
         "cpu_ms_min": {k: round(min(v), 1) for k, v in out.items()},
         "cpu_ms_median": {k: round(statistics.median(v), 1) for k, v in out.items()},
+        "wall_ms_min": {k: round(min(v), 1) for k, v in wall.items()},
+        "wall_ms_median": {k: round(statistics.median(v), 1) for k, v in wall.items()},
         "load_average": os.getloadavg()[0],
     }
 
