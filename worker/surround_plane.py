@@ -55,34 +55,44 @@ def surrounds(center: FloatArray, points: FloatArray) -> bool:
     return bool(gaps.max() < np.pi)
 
 
-def ring_neighbors(target: int, adjacency: IntArray, rings: int) -> IntArray:
-    """Superpixels within `rings` adjacency steps of `target` (itself excluded)."""
+def adjacency_lists(adjacency: IntArray, count: int) -> list[IntArray]:
+    """Neighbours of each of `count` superpixels from (E, 2) adjacency pairs."""
+    a = np.concatenate([adjacency[:, 0], adjacency[:, 1]])
+    b = np.concatenate([adjacency[:, 1], adjacency[:, 0]])
+    order = np.argsort(a, kind="stable")
+    bounds = np.searchsorted(a[order], np.arange(count + 1))
+    return [b[order[bounds[i]:bounds[i + 1]]] for i in range(count)]
+
+
+def ring_neighbors(target: int, neighbors: list[IntArray], rings: int) -> IntArray:
+    """Superpixels within `rings` adjacency steps of `target` (itself excluded); `neighbors` from
+    `adjacency_lists`."""
     seen = {target}
-    frontier = np.array([target])
+    frontier = [target]
     for _ in range(rings):
-        nxt = np.concatenate([adjacency[np.isin(adjacency[:, 0], frontier), 1],
-                              adjacency[np.isin(adjacency[:, 1], frontier), 0]])
-        nxt = np.array([v for v in np.unique(nxt).tolist() if v not in seen], np.int64)
-        if len(nxt) == 0:
+        nxt = {int(v) for u in frontier for v in neighbors[u]} - seen
+        if not nxt:
             break
-        seen.update(nxt.tolist())
-        frontier = nxt
+        seen |= nxt
+        frontier = list(nxt)
     seen.discard(target)
     return np.array(sorted(seen), np.int64)
 
 
-def plane_depths(target: int, target_xy: FloatArray, target_center: FloatArray, adjacency: IntArray,
+def plane_depths(target: int, target_xy: FloatArray, target_center: FloatArray, neighbors: list[IntArray],
                  sample_xy: FloatArray, sample_depth: FloatArray, sp_offsets: IntArray,
-                 tolerance: float, min_neighbors: int, rings: int = 2) -> FloatArray | None:
+                 tolerance: float, min_neighbors: int, rings: int = 2,
+                 min_on_plane: float = 0.9) -> FloatArray | None:
     """Depths at `target_xy` (n, 2) from the plane of the target's reconstructed neighbours, or None
     when they do not surround it or do not form one plane (see the module docstring).
 
-    `adjacency` (E, 2) superpixel pairs (the neighbours looked at are those within `rings` steps,
-    through any superpixel: blank patches often come in clusters, e.g. the panes of one window).
+    `neighbors`: adjacency lists (`adjacency_lists`); the superpixels looked at are those within
+    `rings` steps, through any superpixel (blank patches often come in clusters, e.g. the panes of
+    one window).
     Samples grouped by superpixel: `sample_xy[sp_offsets[s]:sp_offsets[s + 1]]` are superpixel s's
     reconstructed samples. The plane is fitted to all their samples (trimmed); a neighbour is on it
-    when half of its samples are within `tolerance`."""
-    nb = ring_neighbors(target, adjacency, rings)
+    when half of its samples are within `tolerance`, and at least `min_on_plane` of them must be."""
+    nb = ring_neighbors(target, neighbors, rings)
     nb = nb[sp_offsets[nb + 1] > sp_offsets[nb]]
     if len(nb) < min_neighbors:
         return None
@@ -97,8 +107,10 @@ def plane_depths(target: int, target_xy: FloatArray, target_center: FloatArray, 
     # every reconstructed superpixel touching the target must lie on the plane (a target next to
     # another surface may belong to it: a tree in front of a wall), and the ones on the plane must
     # surround it (no extrapolation across an open side)
-    adjacent = np.isin(nb, ring_neighbors(target, adjacency, 1))
-    if not np.all(on_plane[adjacent]) or on_plane.sum() < min_neighbors:
+    adjacent = np.isin(nb, neighbors[target])
+    if not adjacent.any() or not np.all(on_plane[adjacent]) or on_plane.sum() < min_neighbors:
+        return None
+    if on_plane.mean() < min_on_plane:  # another surface nearby: the target may belong to it
         return None
     means = np.stack([sample_xy[sp_offsets[s]:sp_offsets[s + 1]].mean(axis=0) for s in nb[on_plane]])
     if not surrounds(target_center, means):

@@ -7,7 +7,13 @@ from superpixel_scenes import block_superpixels, samples_in
 
 from worker.artifacts import SOURCE_SYNTH
 from worker.stages.depth_synthesis import Config, synthesize_image
-from worker.surround_plane import fit_inverse_depth_plane, plane_depths, ring_neighbors, surrounds
+from worker.surround_plane import (
+    adjacency_lists,
+    fit_inverse_depth_plane,
+    plane_depths,
+    ring_neighbors,
+    surrounds,
+)
 
 PLANE = (0.002, -0.001, 0.1)  # 1/z = a·x + b·y + c: a slanted wall at depth 6–11 over 120×80 px
 
@@ -41,7 +47,7 @@ def test_surrounds_needs_neighbours_on_every_side() -> None:
 
 def test_ring_neighbors_on_a_block_grid() -> None:
     sp = block_superpixels(50, 50, 10)  # 5×5 blocks
-    adj = np.asarray(sp.adjacency, np.int64)
+    adj = adjacency_lists(np.asarray(sp.adjacency, np.int64), sp.count)
     assert set(ring_neighbors(12, adj, 1).tolist()) == {7, 11, 13, 17}
     assert len(ring_neighbors(12, adj, 2)) == 12  # the 4-connected diamond of radius 2
 
@@ -100,7 +106,7 @@ def test_non_planar_surroundings_keep_the_thesis_depth() -> None:
 
 def test_plane_depths_refuses_extrapolation_beyond_the_surroundings() -> None:
     sp = block_superpixels(50, 50, 10)
-    adj = np.asarray(sp.adjacency, np.int64)
+    adj = adjacency_lists(np.asarray(sp.adjacency, np.int64), sp.count)
     known = [s for s in range(sp.count) if s != 12]
     smp = samples_in(sp, known, lambda s, x, y: plane_depth(x, y))
     sid = sp.labels[np.rint(smp.xy[:, 1]).astype(int), np.rint(smp.xy[:, 0]).astype(int)].astype(np.int64)

@@ -53,7 +53,7 @@ from worker.artifacts import (
 )
 from worker.descriptors import chi2_matrix, chi2_pairs, lab_histograms
 from worker.pipeline import Stage
-from worker.surround_plane import plane_depths
+from worker.surround_plane import adjacency_lists, plane_depths
 
 log = logging.getLogger(__name__)
 
@@ -96,6 +96,8 @@ class Config:
     """Reconstructed superpixels needed around a target for the plane test."""
     plane_rings: int = 4
     """Adjacency steps from the target within which those superpixels are looked for."""
+    plane_min_on_plane: float = 0.9
+    """Share of those superpixels that must lie on the plane (fewer: another surface is near)."""
 
 
 # --- small vectorised helpers --------------------------------------------------------------------
@@ -297,13 +299,13 @@ def synthesize_image(image: NDArray[np.uint8], sp: ImageSuperpixels, samples: Im
         rec_xy, rec_d = xy_all[src_ok], np.asarray(samples.depth, dtype=np.float64)[src_ok]
         order, rec_off = _csr(sample_sp[src_ok], n)
         rec_xy, rec_d = rec_xy[order], rec_d[order]
-        adj = np.asarray(sp.adjacency, dtype=np.int64).reshape(-1, 2)
+        neighbors = adjacency_lists(np.asarray(sp.adjacency, dtype=np.int64).reshape(-1, 2), n)
         for k, (x, t_sp) in enumerate(zip(synth_xy, synth_sp, strict=True)):
             t = int(t_sp[0])
             members = pixels[pix_off[t]:pix_off[t + 1]]
             center = np.array([np.mean(members % w), np.mean(members // w)], np.float64)
-            z = plane_depths(t, x, center, adj, rec_xy, rec_d, rec_off, config.plane_tolerance,
-                             config.plane_min_neighbors, config.plane_rings)
+            z = plane_depths(t, x, center, neighbors, rec_xy, rec_d, rec_off, config.plane_tolerance,
+                             config.plane_min_neighbors, config.plane_rings, config.plane_min_on_plane)
             if z is not None:
                 synth_d[k] = z
                 n_plane += 1
