@@ -259,10 +259,12 @@ def seam_candidates(labels: NDArray[np.integer], xy: NDArray[np.float64], sample
                if 0 < dx * dx + dy * dy <= radius * radius]
     cand = np.stack([labels[np.clip(py + dy, 0, h - 1), np.clip(px + dx, 0, w - 1)] for dx, dy in offsets],
                     axis=1).astype(np.int64)
-    m = np.broadcast_to(own[:, None], cand.shape).reshape(-1)
-    s = cand.reshape(-1)
-    pairs = np.unique(np.stack([m, s], axis=1), axis=0)
-    m, s = pairs[:, 0], pairs[:, 1]
+    # each (sample, superpixel) pair once: sort every row, keep the first of each run
+    cand.sort(axis=1)
+    first = np.ones(cand.shape, bool)
+    first[:, 1:] = cand[:, 1:] != cand[:, :-1]
+    m = np.broadcast_to(own[:, None], cand.shape)[first]
+    s = cand[first]
     med = median[s]
     ok = (s != sample_sp[m]) & np.isfinite(med) & (np.abs(depth[m] - med) <= tolerance * np.abs(med))
     return m[ok], s[ok]

@@ -16,10 +16,13 @@ grid. fountain-P11 leave-one-out, views 3 and 7 (`ours`, operators refitted on t
 SSIM 0.8208 → 0.8294, PSNR 25.35 → 25.44 dB; operators ~5.8 MB per 768×512 image (was ~2.9).
 
 Version 4: up to 16 seam samples per superpixel (WarpParams.seam_samples: close-depth samples of its
-neighbours within 3 px, so adjacent superpixels of one surface meet where they should) and at most
+neighbours within 5 px, so adjacent superpixels of one surface meet where they should) and at most
 32 own samples (48 measured no better once seam samples are in; keeps the package within 8 MB per
 image). entry-P10 leave-one-out views 4–7, `ours`, with depth_synthesis v3: SSIM 0.7959 → 0.8023
-(32 + 16) / 0.8025 (48 + 16); package 6.4 → 7.3 MB per image (docs/benchmarks.md, "Round 4").
+(32 + 16) / 0.8025 (48 + 16), within 3 px; with depth_synthesis v3's final rule, radius 3 → 5 px:
+entry views 4–7 0.7951 → 0.7963, Herz-Jesus views 0–4 0.7543 → 0.7551, street views 1, 3–5
+0.6859 → 0.6867 (`/tmp/exp/variant.sh`-style runs, docs/benchmarks.md "Round 4"); package 6.4 →
+7.3 MB per image on entry-P10.
 """
 
 from __future__ import annotations
@@ -53,10 +56,12 @@ class Config(WarpParams):
 
     data_weight: float = 16.0
     """wp, weight of the reprojection term (thesis: 4; 16 measured better, see the module docstring)."""
-    max_samples: int = 32
+    max_samples: int = 24
     """Cap on the own samples per superpixel's operator (spatially stratified over the grid cells)."""
     seam_samples: int = 16
     """Cap on the neighbours' samples added per superpixel (see WarpParams.seam_samples)."""
+    seam_radius: float = 5.0
+    """How far outside its region a superpixel takes seam samples (3 px: −0.001 SSIM, see below)."""
     max_depth_deviation: float = 0.1
     """Samples deviating from their superpixel's median depth by more than this fraction are not
     fitted (outliers / the far side of a straddled depth edge shear the grid); inf: fit all."""
