@@ -21,8 +21,8 @@ neighbours within 5 px, so adjacent superpixels of one surface meet where they s
 image). entry-P10 leave-one-out views 4–7, `ours`, with depth_synthesis v3: SSIM 0.7959 → 0.8023
 (32 + 16) / 0.8025 (48 + 16), within 3 px; with depth_synthesis v3's final rule, radius 3 → 5 px:
 entry views 4–7 0.7951 → 0.7963, Herz-Jesus views 0–4 0.7543 → 0.7551, street views 1, 3–5
-0.6859 → 0.6867 (`/tmp/exp/variant.sh`-style runs, docs/benchmarks.md "Round 4"); package 6.4 →
-7.3 MB per image on entry-P10.
+0.6859 → 0.6867 (docs/benchmarks.md "Round 4"); 24 own samples instead of 32 changed these by
+≤ 0.0003. Package: entry-P10 6.4 → 7.1 MB per image, fountain-P11 7.76 → 7.68.
 """
 
 from __future__ import annotations
