@@ -1,14 +1,14 @@
 """Depth from the plane around a superpixel: the refinement depth synthesis applies to blank patches
 of a planar surface (window panes, plain wall panels) that the reconstruction missed.
 
-A world plane has inverse depth linear in the pixel coordinates: 1/z = a·x + b·y + c. When the
-reconstructed superpixels adjacent to a target surround it (no gap of half a turn or more in their
-directions seen from its centroid) and one such plane explains their samples to within `tolerance`
-(relative, after one trimming pass), the target lies on that surface with high probability, and the
-plane's depth beats the thesis's interpolation from colour-similar sources elsewhere in the image
-(which put window panes on a façade up to ~7 % off its plane on entry-P10, i.e. pixels of parallax).
-Targets on non-planar surroundings (trees, cars against road and wall) fail the test and keep the
-thesis's depth.
+A world plane has inverse depth linear in the pixel coordinates: 1/z = a·x + b·y + c. When one such
+plane explains the reconstructed superpixels a few adjacency steps around a target (all those it
+touches and nearly all the others, within `tolerance`, after one trimming pass) and they surround it
+(no gap of half a turn or more in their directions seen from its centroid), the target lies on that
+surface with high probability, and the plane's depth beats the thesis's interpolation from
+colour-similar sources elsewhere in the image (which put window panes on a façade up to ~7 % off its
+plane on entry-P10, i.e. pixels of parallax). Targets near another surface (a tree before a wall, a
+car between road and wall) fail the test and keep the thesis's depth.
 """
 
 from __future__ import annotations
@@ -31,14 +31,13 @@ def fit_inverse_depth_plane(xy: FloatArray, depth: FloatArray, tolerance: float,
     inv = 1.0 / depth
     keep = np.ones(len(depth), bool)
     coef = None
-    for _ in range(2):
+    for widen in (3.0, 1.0):  # trim at 3× the tolerance, refit, then count inliers at 1×
         if keep.sum() < 3:
             return None
         coef, _res, rank, _sv = np.linalg.lstsq(A[keep], inv[keep], rcond=None)
         if rank < 3:
             return None
-        rel = np.abs(A @ coef - inv) / inv
-        keep = rel <= (3.0 if _ == 0 else 1.0) * tolerance
+        keep = np.abs(A @ coef - inv) / inv <= widen * tolerance
     if coef is None or keep.mean() < min_inliers:
         return None
     return np.asarray(coef, np.float64)
@@ -104,13 +103,14 @@ def plane_depths(target: int, target_xy: FloatArray, target_center: FloatArray, 
     inv_s = sample_xy[idx] @ coef[:2] + coef[2]
     inlier = np.abs(inv_s * sample_depth[idx] - 1.0) <= tolerance
     on_plane = np.add.reduceat(inlier.astype(np.int64), np.cumsum(counts) - counts) >= 0.5 * counts
-    # every reconstructed superpixel touching the target must lie on the plane (a target next to
-    # another surface may belong to it: a tree in front of a wall), and the ones on the plane must
-    # surround it (no extrapolation across an open side)
+    # the target must touch reconstructed superpixels, all of them on the plane (a target next to
+    # another surface may belong to it: a tree in front of a wall), `min_on_plane` of those around it
+    # must be on it (a car before a wall has the road nearby), and the ones on it must surround it
+    # (no extrapolation across an open side)
     adjacent = np.isin(nb, neighbors[target])
     if not adjacent.any() or not np.all(on_plane[adjacent]) or on_plane.sum() < min_neighbors:
         return None
-    if on_plane.mean() < min_on_plane:  # another surface nearby: the target may belong to it
+    if on_plane.mean() < min_on_plane:
         return None
     means = np.stack([sample_xy[sp_offsets[s]:sp_offsets[s + 1]].mean(axis=0) for s in nb[on_plane]])
     if not surrounds(target_center, means):

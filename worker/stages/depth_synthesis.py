@@ -294,6 +294,7 @@ def synthesize_image(image: NDArray[np.uint8], sp: ImageSuperpixels, samples: Im
             if not pending.any():
                 break
 
+    # plane refinement (worker.surround_plane): only from reconstructed samples, after all iterations
     n_plane = 0
     if config.plane_tolerance > 0 and synth_d:
         rec_xy, rec_d = xy_all[src_ok], np.asarray(samples.depth, dtype=np.float64)[src_ok]
