@@ -29,6 +29,23 @@ def render_plane(cam: Camera, texture: np.ndarray) -> tuple[np.ndarray, np.ndarr
     return img, z.astype(np.float32)
 
 
+def scene_inputs(cams: list[Camera], images: list[np.ndarray],
+                 pts: np.ndarray) -> tuple[Ingested, Calibration]:
+    """Ingest and calibration results for rendered views: the sparse cloud `pts` observed wherever a
+    point projects inside a view."""
+    obs = []
+    for c in cams:
+        uv, _ = c.project(pts)
+        ok = np.isfinite(uv).all(1) & (uv[:, 0] >= 0) & (uv[:, 0] < W) & (uv[:, 1] >= 0) & (uv[:, 1] < H)
+        obs.append((np.nonzero(ok)[0].astype(np.int64), uv[ok]))
+    calib = Calibration(cameras=list(cams), points=pts, colors=np.zeros((len(pts), 3), np.uint8),
+                        observations=obs)
+    n = len(cams)
+    ing = Ingested(names=[f"{i}.png" for i in range(n)], images=images,
+                   original_paths=[""] * n, original_sizes=[(W, H)] * n)
+    return ing, calib
+
+
 def plane_scene(texture: np.ndarray, n_views: int = 5) -> tuple[Ingested, Calibration, list[np.ndarray]]:
     K = np.array([[F, 0, (W - 1) / 2], [0, F, (H - 1) / 2], [0, 0, 1]])
     cams = [Camera(K=K, R=np.eye(3), t=-np.array([x, 0.05 * x, 0.0]), width=W, height=H)
@@ -38,15 +55,7 @@ def plane_scene(texture: np.ndarray, n_views: int = 5) -> tuple[Ingested, Calibr
     rng = np.random.default_rng(0)
     xy = rng.uniform([-1.5, -1.0], [1.5, 1.0], (300, 2))
     pts = np.column_stack([xy, (OFFSET - NORMAL[0] * xy[:, 0]) / NORMAL[2]])
-    obs = []
-    for c in cams:
-        uv, z = c.project(pts)
-        ok = np.isfinite(uv).all(1) & (uv[:, 0] >= 0) & (uv[:, 0] < W) & (uv[:, 1] >= 0) & (uv[:, 1] < H)
-        obs.append((np.nonzero(ok)[0].astype(np.int64), uv[ok]))
-    calib = Calibration(cameras=list(cams), points=pts, colors=np.zeros((len(pts), 3), np.uint8),
-                        observations=obs)
-    ing = Ingested(names=[f"{i}.png" for i in range(n_views)], images=list(images),
-                   original_paths=[""] * n_views, original_sizes=[(W, H)] * n_views)
+    ing, calib = scene_inputs(cams, list(images), pts)
     return ing, calib, list(depths)
 
 
@@ -215,15 +224,7 @@ def street_scene(n_views: int = 5) -> tuple[Ingested, Calibration, list[np.ndarr
     rng = np.random.default_rng(0)  # sparse cloud: wall points only (SIFT finds few on the ground)
     pts = np.column_stack([rng.uniform(-3, 3, 300), rng.uniform(-2, 1.5, 300), np.full(300, 8.0)])
     pts = np.vstack([pts, [[0.0, 1.6, 3.5], [0.5, 1.6, 6.0]]])
-    obs = []
-    for c in cams:
-        uv, z = c.project(pts)
-        ok = np.isfinite(uv).all(1) & (uv[:, 0] >= 0) & (uv[:, 0] < W) & (uv[:, 1] >= 0) & (uv[:, 1] < H)
-        obs.append((np.nonzero(ok)[0].astype(np.int64), uv[ok]))
-    calib = Calibration(cameras=list(cams), points=pts, colors=np.zeros((len(pts), 3), np.uint8),
-                        observations=obs)
-    ing = Ingested(names=[f"{i}.png" for i in range(n_views)], images=images,
-                   original_paths=[""] * n_views, original_sizes=[(W, H)] * n_views)
+    ing, calib = scene_inputs(cams, images, pts)
     return ing, calib, depths
 
 
