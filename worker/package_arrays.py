@@ -15,6 +15,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from proto.package import SP_UNUSABLE, Package, PackageImage
+from worker import grouping
 from worker.artifacts import SOURCE_MVS, Correspondences, ImageWarp, Synthesis, Warps
 from worker.warp_math import assign_samples
 
@@ -27,17 +28,8 @@ DEFAULT_MAX_POINTS = 200_000
 def group_median(groups: NDArray[np.int64], values: NDArray[np.floating], count: int) -> NDArray[np.float32]:
     """Median of `values` per group id in [0, count) (ids < 0 ignored); 0 for empty groups."""
     ok = groups >= 0
-    g, v = groups[ok], np.asarray(values, np.float64)[ok]
-    order = np.lexsort((v, g))
-    g, v = g[order], v[order]
-    n = np.bincount(g, minlength=count)
-    start = np.concatenate([[0], np.cumsum(n)[:-1]])
-    out = np.zeros(count, np.float32)
-    has = n > 0
-    lo = start[has] + (n[has] - 1) // 2
-    hi = start[has] + n[has] // 2
-    out[has] = 0.5 * (v[lo] + v[hi])
-    return out
+    med = grouping.group_median(groups[ok], np.asarray(values, np.float64)[ok], count)
+    return np.where(np.isnan(med), 0.0, med).astype(np.float32)
 
 
 def superpixel_centroids(labels: NDArray[np.integer], count: int) -> NDArray[np.float32]:

@@ -51,6 +51,7 @@ from scipy import ndimage
 from scipy.spatial import cKDTree
 
 from worker.artifacts import ImageWarp
+from worker.grouping import group_median
 
 log = logging.getLogger(__name__)
 
@@ -215,17 +216,7 @@ def median_sample_depth(sample_sp: NDArray[np.int64], depth: NDArray[np.float64]
     """(S,) median depth of each superpixel's samples (finite depths of samples with sample_sp ≥ 0);
     NaN where a superpixel has none."""
     ok = (sample_sp >= 0) & np.isfinite(depth)
-    sp, z = sample_sp[ok], depth[ok]
-    med = np.full(n_superpixels, np.nan)
-    if len(z) == 0:
-        return med
-    order = np.lexsort((z, sp))
-    sp_o, z_o = sp[order], z[order]
-    first = np.searchsorted(sp_o, np.arange(n_superpixels), side="left")
-    count = np.searchsorted(sp_o, np.arange(n_superpixels), side="right") - first
-    lo = z_o[np.minimum(first + np.maximum(count - 1, 0) // 2, len(z_o) - 1)]
-    hi = z_o[np.minimum(first + count // 2, len(z_o) - 1)]
-    return np.where(count > 0, 0.5 * (lo + hi), np.nan)
+    return group_median(sample_sp[ok], depth[ok], n_superpixels)
 
 
 def reject_depth_outliers(sample_sp: NDArray[np.int64], depth: NDArray[np.float64], n_superpixels: int,

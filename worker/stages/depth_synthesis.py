@@ -52,6 +52,7 @@ from worker.artifacts import (
     Synthesis,
 )
 from worker.descriptors import chi2_matrix, chi2_pairs, lab_histograms
+from worker.grouping import group_median
 from worker.pipeline import Stage
 from worker.surround_plane import adjacency_lists, plane_depths
 
@@ -384,7 +385,7 @@ def naive_fill(sp: ImageSuperpixels, samples: ImageSamples, target_fraction: flo
     s_sp = labels.reshape(-1)[pix[ok]].astype(np.int64)
     s_d = np.asarray(samples.depth, dtype=np.float64)[ok]
     keep = ~target[s_sp]
-    depth = _group_median(s_sp[keep], s_d[keep], n)
+    depth = group_median(s_sp[keep], s_d[keep], n)
     adj = np.asarray(sp.adjacency, dtype=np.int64).reshape(-1, 2)
     both = np.concatenate([adj, adj[:, ::-1]])  # (a, b): a may take from b
     for _ in range(max_rounds):
@@ -392,26 +393,9 @@ def naive_fill(sp: ImageSuperpixels, samples: ImageSamples, target_fraction: flo
         use = todo[both[:, 0]] & ~np.isnan(depth[both[:, 1]])
         if not use.any():
             break
-        new = _group_median(both[use, 0], depth[both[use, 1]], n)
+        new = group_median(both[use, 0], depth[both[use, 1]], n)
         depth = np.where(todo & ~np.isnan(new), new, depth)
     return depth
-
-
-def _group_median(groups: IntArray, values: FloatArray, count: int) -> FloatArray:
-    """(count,) median of `values` per group id (NaN for empty groups), vectorised by sorting."""
-    out = np.full(count, np.nan)
-    if groups.size == 0:
-        return out
-    order = np.lexsort((values, groups))
-    g = groups[order]
-    v = values[order]
-    start = np.searchsorted(g, np.arange(count), side="left")
-    end = np.searchsorted(g, np.arange(count), side="right")
-    nonempty = end > start
-    lo = (start + (end - start - 1) // 2)[nonempty]
-    hi = (start + (end - start) // 2)[nonempty]
-    out[nonempty] = 0.5 * (v[lo] + v[hi])
-    return out
 
 
 # --- stage ---------------------------------------------------------------------------------------
