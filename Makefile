@@ -17,8 +17,9 @@ demo: setup
 	bash scripts/demo.sh
 
 test: setup
-	$(VENV)/bin/ruff check proto worker server tests
-	$(VENV)/bin/mypy proto worker server
+	$(VENV)/bin/ruff check proto worker render evaluation server cli client scripts tests
+	$(VENV)/bin/mypy proto worker render evaluation server cli client
+	$(VENV)/bin/lint-imports
 	$(VENV)/bin/pytest -q -m 'not bench'
 
 clean:

@@ -11,6 +11,7 @@ Conventions (the same everywhere in the project and on the wire):
 
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -195,8 +196,6 @@ def intrinsics_from_fov(fov_y: float, width: int, height: int) -> F64:
 
 def load_cameras_json(path: str) -> dict[str, Camera]:
     """Read a `cameras.json` (format of ../shared/datasets/*/cameras.json) → {file name: Camera}."""
-    import json
-
     with open(path, encoding="utf-8") as f:
         doc = json.load(f)
     return {e["file"]: Camera.from_dict(e) for e in doc["images"]}

@@ -5,7 +5,7 @@ Transport
 ---------
 - Endpoint: ``/v1/datasets/{dataset_id}/session``. The protocol version travels as the websocket
   subprotocol ``ibr-v1`` (`SUBPROTOCOL`). A client that offers only other ``ibr-v*`` versions is
-  answered with close code 1002 (`CLOSE_PROTOCOL_MISMATCH`) and a reason naming both versions.
+  answered with close code 1002 (`CloseCode.PROTOCOL_MISMATCH`) and a reason naming both versions.
 - Authentication: query parameter ``?token=…`` or a second subprotocol ``ibr-token.<token>``
   (browsers cannot set headers on websockets). Refusals close with a 4000-range code (`CloseCode`).
 - Client → server: JSON text messages, one object each, tagged by ``type``
@@ -37,7 +37,7 @@ import json
 import math
 import struct
 from enum import IntEnum
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Literal, TypeAlias, get_args
 
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, field_validator
 
@@ -73,8 +73,6 @@ class CloseCode(IntEnum):
     UNAVAILABLE = 4503
     """The dataset cannot be loaded (corrupt package, renderer failure); the reason says why."""
 
-
-CLOSE_PROTOCOL_MISMATCH = CloseCode.PROTOCOL_MISMATCH
 
 
 class _Message(BaseModel):
@@ -163,7 +161,9 @@ class StatsRequest(_Message):
     type: Literal["stats_request"] = "stats_request"
 
 
-ClientMessage = Annotated[Hello | Pose | SetViewport | SetMode | StatsRequest, Field(discriminator="type")]
+AnyClientMessage: TypeAlias = Hello | Pose | SetViewport | SetMode | StatsRequest
+"""Every client → server message: the one list (`CLIENT_MESSAGES`, `CLIENT_TYPES` derive from it)."""
+ClientMessage = Annotated[AnyClientMessage, Field(discriminator="type")]
 
 
 # --------------------------------------------------------------------------------------------- server →
@@ -205,15 +205,31 @@ class SceneInfo(_Message):
     max_height: int
 
 
+ErrorCode = Literal[
+    "invalid_json",
+    "invalid_message",
+    "unknown_type",
+    "hello_expected",
+    "invalid_pose",
+    "invalid_viewport",
+    "unknown_mode",
+    "render_failed",
+    "protocol_mismatch",
+]
+"""`Error.code`: not JSON; JSON that is not a valid message (schema: NaN/∞, wrong lengths, unknown
+fields, a zero quaternion…) or not one in this state; an unknown ``type``; a first message that is not
+`Hello`; a pose the engine refused; a viewport (size, fov, intrinsics) that cannot be used; an unknown
+render mode; a frame that failed to render; a `Hello.protocol_version` other than `PROTOCOL_VERSION`."""
+
+
 class Error(_Message):
     """Something the client sent could not be used; the session goes on unless a close follows.
 
-    Codes: "invalid_json", "invalid_message" (schema), "unknown_type", "hello_expected",
-    "invalid_pose", "invalid_viewport", "unknown_mode", "render_failed", "protocol_mismatch".
+    ``code`` names the kind of problem (`ErrorCode`), ``message`` what was wrong with it.
     """
 
     type: Literal["error"] = "error"
-    code: str
+    code: ErrorCode
     message: str
     seq: int | None = Field(default=None, description="seq of the pose concerned, if any")
 
@@ -263,26 +279,31 @@ class Stats(_Message):
     notes: list[str] = Field(default_factory=list)
 
 
-ServerMessage = Annotated[SceneInfo | Error | Stats, Field(discriminator="type")]
+AnyServerMessage: TypeAlias = SceneInfo | Error | Stats
+"""Every server → client JSON text message (frames are binary: `FrameHeader`)."""
+ServerMessage = Annotated[AnyServerMessage, Field(discriminator="type")]
 
+CLIENT_MESSAGES: tuple[type[_Message], ...] = get_args(AnyClientMessage)
+SERVER_MESSAGES: tuple[type[_Message], ...] = get_args(AnyServerMessage)
+CLIENT_TYPES: tuple[str, ...] = tuple(m.model_fields["type"].default for m in CLIENT_MESSAGES)
+"""The ``type`` tags of the client messages, in `AnyClientMessage` order."""
 CLIENT_ADAPTER: TypeAdapter[Any] = TypeAdapter(ClientMessage)
 SERVER_ADAPTER: TypeAdapter[Any] = TypeAdapter(ServerMessage)
-CLIENT_TYPES = ("hello", "pose", "set_viewport", "set_mode", "stats_request")
 
 
 class MessageError(ValueError):
     """A client message that cannot be used; ``code`` is the `Error.code` to answer with."""
 
-    def __init__(self, code: str, message: str) -> None:
+    def __init__(self, code: ErrorCode, message: str) -> None:
         super().__init__(message)
-        self.code = code
+        self.code: ErrorCode = code
 
 
 def _reject_constant(name: str) -> float:
     raise MessageError("invalid_message", f"{name} is not a number JSON allows")
 
 
-def parse_client_message(text: str | bytes) -> Hello | Pose | SetViewport | SetMode | StatsRequest:
+def parse_client_message(text: str | bytes) -> AnyClientMessage:
     """Decode one client JSON message; raises `MessageError` ("invalid_json", "unknown_type",
     "invalid_message") with a message naming the problem."""
     try:
@@ -304,7 +325,7 @@ def parse_client_message(text: str | bytes) -> Hello | Pose | SetViewport | SetM
         raise MessageError("invalid_message", f"invalid {kind!r} message: {_short(e)}") from e
 
 
-def parse_server_message(text: str | bytes) -> SceneInfo | Error | Stats:
+def parse_server_message(text: str | bytes) -> AnyServerMessage:
     """Decode one server JSON text message (for clients and tests)."""
     return SERVER_ADAPTER.validate_json(text)  # type: ignore[no-any-return]
 
@@ -335,15 +356,5 @@ def decode_frame(data: bytes) -> tuple[FrameHeader, bytes]:
     return header, bytes(data[start + n :])
 
 
-ALL_MESSAGES: tuple[type[BaseModel], ...] = (
-    Hello,
-    Pose,
-    SetViewport,
-    SetMode,
-    StatsRequest,
-    SceneInfo,
-    Error,
-    Stats,
-    FrameHeader,
-)
+ALL_MESSAGES: tuple[type[BaseModel], ...] = (*CLIENT_MESSAGES, *SERVER_MESSAGES, FrameHeader)
 """Every message type, in the order the schema lists them."""

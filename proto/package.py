@@ -8,16 +8,22 @@ a SHA-256 per file, and refuses a corrupted, truncated or wrong-version package 
 
 from __future__ import annotations
 
+import hashlib
+import io
+import json
 import os
+import shutil
+import uuid
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+from PIL import Image, UnidentifiedImageError
 
 from proto.cameras import Camera
-
-FORMAT_VERSION = 1
+from proto.manifest import FORMAT_VERSION, MANIFEST_NAME, validate_manifest, write_json_atomic
 
 # sample source codes (PackageImage.sample_source)
 SOURCE_SFM, SOURCE_MVS, SOURCE_SYNTH, SOURCE_SKY = 0, 1, 2, 3
@@ -32,11 +38,43 @@ class PackageError(Exception):
 
 
 @dataclass
-class PackageImage:
+class ImageWarp:
+    """Per-superpixel warp operators of one image: ragged arrays with offsets, S superpixels.
+
+    Grid of superpixel s: nx·ny vertices (grid_shape[s]), vertex (i, j) — i along x, j along y — has
+    index j·nx + i and rest position grid_origin[s] + cell_size·(i, j) pixels; cell (i, j) has the
+    triangles (v00, v10, v11) and (v00, v11, v01), v00 = (i, j), v10 = (i+1, j), v11 = (i+1, j+1),
+    v01 = (i, j+1), cells in row-major order. The worker computes these (worker.warp_math), the
+    renderer applies them: warped vertices = W @ projected samples.
+    """
+
+    grid_origin: NDArray[np.float32]
+    """(S, 2) top-left vertex (x, y) of each grid, pixels."""
+    grid_shape: NDArray[np.int32]
+    """(S, 2) vertices (nx, ny) of each grid; 0 for unusable superpixels."""
+    cell_size: float
+    vertex_offset: NDArray[np.int64]
+    """(S+1,) start of each superpixel's vertices in the flat vertex arrays (row-major in the grid)."""
+    sample_offset: NDArray[np.int64]
+    """(S+1,) start of each superpixel's operator samples in `sample_index`."""
+    sample_index: NDArray[np.int32]
+    """(Σ n_s,) index into the image's depth samples used by each operator."""
+    operator_offset: NDArray[np.int64]
+    """(S+1,) start of each superpixel's operator block in `operators`."""
+    operators: NDArray[np.complex64]
+    """flat; block of superpixel s is (n_v, n_s) row-major: warped vertices = W @ projected samples,
+    both as complex x + i·y pixel positions."""
+    condition_numbers: NDArray[np.float32]
+    """(S,) condition number of each normal matrix (0 for unusable)."""
+
+
+@dataclass
+class PackageImage(ImageWarp):
     """One input photo with everything the renderer needs to warp its superpixels.
 
-    S superpixels, M samples. Pixel coordinates follow proto.cameras (centres at integers); depths are
-    camera z in scene units (metres when known).
+    S superpixels, M samples; the warp operators are the inherited ImageWarp fields (their
+    `sample_index` indexes the samples below). Pixel coordinates follow proto.cameras (centres at
+    integers); depths are camera z in scene units (metres when known).
     """
 
     name: str
@@ -61,16 +99,6 @@ class PackageImage:
     """(S, 2) mean pixel position of the superpixel."""
     sp_has_correspondence: NDArray[np.bool_]
     """(S,) true when the superpixel shares a reconstructed point with a superpixel of another image."""
-    # warp operators (ragged, see worker.artifacts.ImageWarp for the layout)
-    grid_origin: NDArray[np.float32]
-    grid_shape: NDArray[np.int32]
-    cell_size: float
-    vertex_offset: NDArray[np.int64]
-    sample_offset: NDArray[np.int64]
-    sample_index: NDArray[np.int32]
-    operator_offset: NDArray[np.int64]
-    operators: NDArray[np.complex64]
-    condition_numbers: NDArray[np.float32]
 
     @property
     def n_superpixels(self) -> int:
@@ -128,14 +156,10 @@ GLOBAL_ARRAYS: dict[str, tuple[tuple[str, ...], int]] = {
 
 
 def _sha256(data: bytes) -> str:
-    import hashlib
-
     return hashlib.sha256(data).hexdigest()
 
 
 def _npy_bytes(array: NDArray[Any]) -> bytes:
-    import io
-
     buf = io.BytesIO()
     np.save(buf, np.ascontiguousarray(array), allow_pickle=False)
     return buf.getvalue()
@@ -144,10 +168,6 @@ def _npy_bytes(array: NDArray[Any]) -> bytes:
 def _encode_photo(photo: NDArray[np.uint8], fmt: str, quality: int) -> tuple[str, bytes]:
     if fmt == "raw":
         return "photo.npy", _npy_bytes(photo)
-    import io
-
-    from PIL import Image
-
     buf = io.BytesIO()
     Image.fromarray(np.ascontiguousarray(photo), "RGB").save(buf, format="JPEG", quality=quality,
                                                              subsampling=0)
@@ -191,6 +211,93 @@ def package_stats(images: list[PackageImage]) -> dict[str, Any]:
     }
 
 
+@dataclass
+class _StagingDir:
+    """A build's data directory while it is written: every file is fsynced and recorded in `files`."""
+
+    path: Path
+    data_name: str
+    """The name the directory gets once complete (`data-<id>`); file paths are relative to OUT_DIR."""
+    files: dict[str, dict[str, Any]] = field(default_factory=dict)
+    """The manifest's `files` section: path → {"sha256", "bytes"}, in write order."""
+
+    def put(self, rel: str, data: bytes) -> str:
+        """Write `data` to `rel` inside the staging directory; return its path relative to OUT_DIR."""
+        path = self.path / rel
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with open(path, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        relpath = f"{self.data_name}/{rel}"
+        self.files[relpath] = {"sha256": _sha256(data), "bytes": len(data)}
+        return relpath
+
+
+def _check_write_arguments(package: Package, photo_format: str) -> None:
+    """ValueError for an unknown photo format or an extra array name that cannot be a file name."""
+    if photo_format not in PHOTO_FORMATS:
+        raise ValueError(f"photo_format must be one of {PHOTO_FORMATS}, got {photo_format!r}")
+    for name in package.extras:
+        if not name.isidentifier() or name in GLOBAL_ARRAYS:
+            raise ValueError(f"extra array name {name!r} must be an identifier other than "
+                             f"{list(GLOBAL_ARRAYS)}")
+
+
+def _write_image(staging: _StagingDir, k: int, im: PackageImage, photo_format: str,
+                 jpeg_quality: int) -> dict[str, Any]:
+    """Write the photo and arrays of image `k`; return its entry of the manifest's `package.images`."""
+    _check_image(im, f"images[{k}] ({im.name})")
+    base = f"images/{k:04d}"
+    photo_name, photo_bytes = _encode_photo(im.photo, photo_format, jpeg_quality)
+    arrays: dict[str, str] = {"photo": staging.put(f"{base}/{photo_name}", photo_bytes)}
+    for name in IMAGE_ARRAYS:
+        value = np.asarray(getattr(im, name))
+        if name == "labels":
+            value = value.astype(np.uint16 if im.n_superpixels < 65536 else np.int32)
+        else:
+            value = value.astype(IMAGE_ARRAYS[name][0][0], copy=False)
+        arrays[name] = staging.put(f"{base}/{name}.npy", _npy_bytes(value))
+    image_bytes = sum(staging.files[p]["bytes"] for p in arrays.values())
+    return {"name": im.name, "camera": im.camera.to_dict(), "cell_size": float(im.cell_size),
+            "photo_format": photo_format, "files": arrays, "bytes": image_bytes, "stats": _image_stats(im)}
+
+
+def _write_global_arrays(staging: _StagingDir, package: Package) -> tuple[dict[str, str], dict[str, str]]:
+    """Write the global and extra arrays; return their manifest entries (name → path) as (global, extras)."""
+    points = np.asarray(package.points, np.float32).reshape(-1, 3)
+    correspondences = np.asarray(package.correspondences, np.int32).reshape(-1, 4)
+    global_files = {
+        "points": staging.put("global/points.npy", _npy_bytes(points)),
+        "correspondences": staging.put("global/correspondences.npy", _npy_bytes(correspondences)),
+    }
+    extras = {name: staging.put(f"global/extra_{name}.npy", _npy_bytes(np.asarray(a)))
+              for name, a in package.extras.items()}
+    return global_files, extras
+
+
+def _manifest_with_package(manifest: dict[str, Any], staging: _StagingDir,
+                           image_entries: list[dict[str, Any]], global_files: dict[str, str],
+                           extras: dict[str, str], images: list[PackageImage]) -> dict[str, Any]:
+    """A copy of `manifest` with the format version and the `package` and `files` sections."""
+    files = staging.files
+    doc = dict(manifest)
+    doc["format_version"] = FORMAT_VERSION
+    doc["package"] = {"dir": staging.data_name, "images": image_entries, "global": global_files,
+                      "extras": extras, "bytes": sum(f["bytes"] for f in files.values()),
+                      **package_stats(images)}
+    doc["files"] = files
+    return doc
+
+
+def _remove_stale_data(out: Path, data_name: str) -> None:
+    """Delete every data or staging directory in `out` except `data_name`."""
+    for old in out.iterdir():  # earlier builds' data, and staging left by a crashed writer
+        stale = old.name.startswith((PACKAGE_DIR_PREFIX, STAGING_PREFIX))
+        if old.name != data_name and old.is_dir() and stale:
+            shutil.rmtree(old, ignore_errors=True)
+
+
 def write_package(out_dir: str | os.PathLike[str], package: Package, manifest: dict[str, Any],
                   photo_format: str = "jpeg", jpeg_quality: int = 95) -> dict[str, Any]:
     """Write `package` under OUT_DIR atomically and return the manifest written (a new dict).
@@ -201,82 +308,28 @@ def write_package(out_dir: str | os.PathLike[str], package: Package, manifest: d
     removed afterwards. `package.root` and `package.manifest` are ignored. photo_format "jpeg" (quality
     `jpeg_quality`, no chroma subsampling) or "raw" (.npy).
     """
-    import shutil
-    import uuid
-    from pathlib import Path
-
-    from proto.manifest import MANIFEST_NAME, write_json_atomic
-
-    if photo_format not in PHOTO_FORMATS:
-        raise ValueError(f"photo_format must be one of {PHOTO_FORMATS}, got {photo_format!r}")
-    for name in package.extras:
-        if not name.isidentifier() or name in GLOBAL_ARRAYS:
-            raise ValueError(f"extra array name {name!r} must be an identifier other than "
-                             f"{list(GLOBAL_ARRAYS)}")
+    _check_write_arguments(package, photo_format)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     token = uuid.uuid4().hex[:12]
     data_name = f"{PACKAGE_DIR_PREFIX}{token}"
-    staging = out / f"{STAGING_PREFIX}{token}"
-    files: dict[str, dict[str, Any]] = {}
-
-    def put(rel: str, data: bytes) -> str:
-        path = staging / rel
-        path.parent.mkdir(parents=True, exist_ok=True)
-        with open(path, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        relpath = f"{data_name}/{rel}"
-        files[relpath] = {"sha256": _sha256(data), "bytes": len(data)}
-        return relpath
-
+    staging = _StagingDir(out / f"{STAGING_PREFIX}{token}", data_name)
     try:
-        image_entries = []
-        for k, im in enumerate(package.images):
-            _check_image(im, f"images[{k}] ({im.name})")
-            base = f"images/{k:04d}"
-            photo_name, photo_bytes = _encode_photo(im.photo, photo_format, jpeg_quality)
-            arrays: dict[str, str] = {"photo": put(f"{base}/{photo_name}", photo_bytes)}
-            for name in IMAGE_ARRAYS:
-                value = np.asarray(getattr(im, name))
-                if name == "labels":
-                    value = value.astype(np.uint16 if im.n_superpixels < 65536 else np.int32)
-                else:
-                    value = value.astype(IMAGE_ARRAYS[name][0][0], copy=False)
-                arrays[name] = put(f"{base}/{name}.npy", _npy_bytes(value))
-            image_bytes = sum(files[p]["bytes"] for p in arrays.values())
-            image_entries.append({"name": im.name, "camera": im.camera.to_dict(),
-                                  "cell_size": float(im.cell_size), "photo_format": photo_format,
-                                  "files": arrays, "bytes": image_bytes,
-                                  "stats": _image_stats(im)})
-        global_files = {
-            "points": put("global/points.npy",
-                          _npy_bytes(np.asarray(package.points, np.float32).reshape(-1, 3))),
-            "correspondences": put("global/correspondences.npy",
-                                   _npy_bytes(np.asarray(package.correspondences, np.int32).reshape(-1, 4))),
-        }
-        extras = {name: put(f"global/extra_{name}.npy", _npy_bytes(np.asarray(a)))
-                  for name, a in package.extras.items()}
-        os.replace(staging, out / data_name)
+        image_entries = [_write_image(staging, k, im, photo_format, jpeg_quality)
+                         for k, im in enumerate(package.images)]
+        global_files, extras = _write_global_arrays(staging, package)
+        os.replace(staging.path, out / data_name)
     except BaseException:
-        shutil.rmtree(staging, ignore_errors=True)
+        shutil.rmtree(staging.path, ignore_errors=True)
         raise
 
-    doc = dict(manifest)
-    doc["format_version"] = FORMAT_VERSION
-    doc["package"] = {"dir": data_name, "images": image_entries, "global": global_files, "extras": extras,
-                      "bytes": sum(f["bytes"] for f in files.values()), **package_stats(package.images)}
-    doc["files"] = files
+    doc = _manifest_with_package(manifest, staging, image_entries, global_files, extras, package.images)
     try:
         write_json_atomic(doc, str(out / MANIFEST_NAME))
     except BaseException:
         shutil.rmtree(out / data_name, ignore_errors=True)
         raise
-    for old in out.iterdir():  # earlier builds' data, and staging left by a crashed writer
-        stale = old.name.startswith((PACKAGE_DIR_PREFIX, STAGING_PREFIX))
-        if old.name != data_name and old.is_dir() and stale:
-            shutil.rmtree(old, ignore_errors=True)
+    _remove_stale_data(out, data_name)
     return doc
 
 
@@ -319,19 +372,8 @@ def _check_image(im: PackageImage, what: str) -> None:
         raise ValueError(f"{what}: " + "; ".join(problems))
 
 
-def read_package(path: str | os.PathLike[str], verify: bool = True) -> Package:
-    """Load a package from OUT_DIR (or its manifest.json); raise PackageError naming the bad file.
-
-    Checks the format version, that every file exists with its recorded size, its SHA-256 (when
-    `verify`; a flipped byte anywhere is then caught), each array's dtype and shape, and the
-    consistency of the offsets. Nothing is returned half-loaded.
-    """
-    import io
-    import json
-    from pathlib import Path
-
-    from proto.manifest import MANIFEST_NAME, validate_manifest
-
+def _manifest_location(path: str | os.PathLike[str]) -> tuple[Path, Path]:
+    """(package folder, its manifest.json) for a folder or its manifest; PackageError when absent."""
     root = Path(path)
     if root.is_file():
         root = root.parent
@@ -339,6 +381,11 @@ def read_package(path: str | os.PathLike[str], verify: bool = True) -> Package:
     if not mpath.is_file():
         raise PackageError(f"{mpath}: missing — not a package folder (the manifest is written last, so an "
                            "interrupted build has none)")
+    return root, mpath
+
+
+def _read_package_manifest(mpath: Path) -> tuple[dict[str, Any], dict[str, Any], dict[str, Any]]:
+    """The manifest at `mpath` and its `package` and `files` sections; PackageError when unusable."""
     try:
         doc = json.loads(mpath.read_bytes().decode("utf-8"))
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
@@ -355,8 +402,21 @@ def read_package(path: str | os.PathLike[str], verify: bool = True) -> Package:
     pkg, files = doc.get("package"), doc.get("files")
     if not isinstance(pkg, dict) or not isinstance(files, dict):
         raise PackageError(f"{mpath}: no package section (the build stopped before warp operators?)")
+    return doc, pkg, files
 
-    def load_bytes(rel: Any) -> bytes:
+
+@dataclass
+class _PackageFiles:
+    """Reads the files a manifest lists, checking path, size and (when `verify`) SHA-256."""
+
+    root: Path
+    mpath: Path
+    files: dict[str, Any]
+    verify: bool
+
+    def read_bytes(self, rel: Any) -> bytes:
+        """The content of the listed file `rel` (relative to the package folder)."""
+        root, mpath, files = self.root, self.mpath, self.files
         if not isinstance(rel, str) or rel not in files:
             raise PackageError(f"{mpath}: file {rel!r} is not listed in 'files'")
         p = (root / rel).resolve()
@@ -371,45 +431,65 @@ def read_package(path: str | os.PathLike[str], verify: bool = True) -> Package:
             recorded = entry.get("bytes") if isinstance(entry, dict) else "?"
             raise PackageError(f"{root / rel}: {len(data)} bytes, the manifest records {recorded} "
                                "(truncated or replaced)")
-        if verify and _sha256(data) != entry.get("sha256"):
+        if self.verify and _sha256(data) != entry.get("sha256"):
             raise PackageError(f"{root / rel}: SHA-256 mismatch (corrupted)")
         return data
 
-    def load_array(rel: Any, spec: tuple[tuple[str, ...], int] | None) -> NDArray[Any]:
-        data = load_bytes(rel)
+    def read_array(self, rel: Any, spec: tuple[tuple[str, ...], int] | None) -> NDArray[Any]:
+        """The .npy array in `rel`, checked against `spec` (allowed dtypes, ndim) unless None."""
+        data = self.read_bytes(rel)
         try:
             arr = np.load(io.BytesIO(data), allow_pickle=False)
         except (ValueError, OSError, EOFError) as e:
-            raise PackageError(f"{root / rel}: not a valid .npy array ({e})") from e
+            raise PackageError(f"{self.root / rel}: not a valid .npy array ({e})") from e
         if spec is not None and (arr.dtype.name not in spec[0] or arr.ndim != spec[1]):
-            raise PackageError(f"{root / rel}: dtype {arr.dtype} ndim {arr.ndim}, expected {spec[0]} "
+            raise PackageError(f"{self.root / rel}: dtype {arr.dtype} ndim {arr.ndim}, expected {spec[0]} "
                                f"ndim {spec[1]}")
         return arr
 
+
+def _read_image(store: _PackageFiles, k: int, entry: Any, pkg: dict[str, Any]) -> PackageImage:
+    """Image `k` of the package from its manifest entry, its arrays checked for consistency."""
+    arrays = {name: store.read_array(entry["files"][name], IMAGE_ARRAYS[name]) for name in IMAGE_ARRAYS}
+    photo_rel = entry["files"]["photo"]
+    photo = _decode_photo(store.read_bytes(photo_rel), str(store.root / photo_rel))
+    arrays["labels"] = arrays["labels"].astype(np.int32)
+    im = PackageImage(name=str(entry["name"]), camera=Camera.from_dict(entry["camera"]), photo=photo,
+                      cell_size=float(entry["cell_size"]), **arrays)
     try:
-        images = []
-        for k, entry in enumerate(pkg["images"]):
-            arrays = {name: load_array(entry["files"][name], IMAGE_ARRAYS[name]) for name in IMAGE_ARRAYS}
-            photo_rel = entry["files"]["photo"]
-            photo = _decode_photo(load_bytes(photo_rel), str(root / photo_rel))
-            arrays["labels"] = arrays["labels"].astype(np.int32)
-            im = PackageImage(name=str(entry["name"]), camera=Camera.from_dict(entry["camera"]), photo=photo,
-                              cell_size=float(entry["cell_size"]), **arrays)
-            try:
-                _check_image(im, f"images[{k}] ({im.name})")
-            except ValueError as e:
-                raise PackageError(f"{root / pkg['dir']}/images/{k:04d}: inconsistent arrays: {e}") from e
-            images.append(im)
-        glob = {name: load_array(pkg["global"][name], spec) for name, spec in GLOBAL_ARRAYS.items()}
-        extras = {name: load_array(rel, None) for name, rel in pkg.get("extras", {}).items()}
+        _check_image(im, f"images[{k}] ({im.name})")
+    except ValueError as e:
+        raise PackageError(f"{store.root / pkg['dir']}/images/{k:04d}: inconsistent arrays: {e}") from e
+    return im
+
+
+def _verify_unused_files(store: _PackageFiles, pkg: dict[str, Any]) -> None:
+    """Size- and hash-check every listed file the loader did not read, so no corruption goes unseen."""
+    used = {r for im_entry in pkg["images"] for r in im_entry["files"].values()}
+    used |= set(pkg["global"].values()) | set(pkg.get("extras", {}).values())
+    for rel in store.files:
+        if rel not in used:
+            store.read_bytes(rel)
+
+
+def read_package(path: str | os.PathLike[str], verify: bool = True) -> Package:
+    """Load a package from OUT_DIR (or its manifest.json); raise PackageError naming the bad file.
+
+    Checks the format version, that every file exists with its recorded size, its SHA-256 (when
+    `verify`; a flipped byte anywhere is then caught), each array's dtype and shape, and the
+    consistency of the offsets. Nothing is returned half-loaded.
+    """
+    root, mpath = _manifest_location(path)
+    doc, pkg, files = _read_package_manifest(mpath)
+    store = _PackageFiles(root, mpath, files, verify)
+    try:
+        images = [_read_image(store, k, entry, pkg) for k, entry in enumerate(pkg["images"])]
+        glob = {name: store.read_array(pkg["global"][name], spec) for name, spec in GLOBAL_ARRAYS.items()}
+        extras = {name: store.read_array(rel, None) for name, rel in pkg.get("extras", {}).items()}
     except (KeyError, TypeError) as e:
         raise PackageError(f"{mpath}: package section is malformed (missing {e})") from e
-    if verify:  # every listed file, not only those the loader used
-        used = {r for im_entry in pkg["images"] for r in im_entry["files"].values()}
-        used |= set(pkg["global"].values()) | set(pkg.get("extras", {}).values())
-        for rel in files:
-            if rel not in used:
-                load_bytes(rel)
+    if verify:
+        _verify_unused_files(store, pkg)
     corr = glob["correspondences"]
     if corr.shape[1:] != (4,) or glob["points"].shape[1:] != (3,):
         raise PackageError(f"{root / pkg['global']['correspondences']}: expected (E, 4) correspondences and "
@@ -419,8 +499,6 @@ def read_package(path: str | os.PathLike[str], verify: bool = True) -> Package:
 
 
 def _decode_photo(data: bytes, where: str) -> NDArray[np.uint8]:
-    import io
-
     if data[:6] == b"\x93NUMPY":
         try:
             arr = np.load(io.BytesIO(data), allow_pickle=False)
@@ -429,8 +507,6 @@ def _decode_photo(data: bytes, where: str) -> NDArray[np.uint8]:
         if arr.dtype != np.uint8 or arr.ndim != 3 or arr.shape[2] != 3:
             raise PackageError(f"{where}: photo must be (H, W, 3) uint8")
         return arr
-    from PIL import Image, UnidentifiedImageError
-
     try:
         with Image.open(io.BytesIO(data)) as img:
             return np.asarray(img.convert("RGB"), dtype=np.uint8)

@@ -11,6 +11,9 @@ from pydantic import BaseModel, ConfigDict, Field
 
 ID_PATTERN = r"^[0-9a-f]{16}$"
 JobState = Literal["queued", "running", "succeeded", "failed"]
+"""A job's state: queued → running → succeeded | failed (a running job can go back to queued)."""
+JobKind = Literal["build", "render"]
+"""build: photoset → packaged dataset; render: dataset + camera path → MP4."""
 
 
 class PhotoFile(BaseModel):
@@ -60,7 +63,7 @@ class Job(BaseModel):
     """A build or render job; `progress` is 0–1 over the whole job."""
 
     id: str
-    kind: Literal["build", "render"]
+    kind: JobKind
     state: JobState
     stage: str | None
     progress: float
@@ -91,11 +94,6 @@ class Dataset(BaseModel):
     timings: dict[str, float]
     thumbnail_url: str
     session_url: str = Field(description="websocket path of a render session")
-
-
-class PackageFile(BaseModel):
-    path: str
-    bytes: int
 
 
 class RenderCreate(BaseModel):

@@ -5,32 +5,37 @@ from __future__ import annotations
 import logging
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
-from typing import Any
 
-from fastapi import FastAPI
+from fastapi import FastAPI, Request, status
 from fastapi.middleware.cors import CORSMiddleware
+from fastapi.responses import JSONResponse
 from fastapi.staticfiles import StaticFiles
 
 from server.api.routes import datasets, health, jobs, photosets, sessions
 from server.core.config import Settings
-from server.storage import Storage
+from server.jobs.tasks import Tasks, make_tasks
+from server.storage import NotFoundError, Storage
 
 log = logging.getLogger(__name__)
 
 API_VERSION = "1.0.0"
 
 
-def create_app(settings: Settings | None = None, tasks: Any = None) -> FastAPI:
+async def not_found(request: Request, exc: Exception) -> JSONResponse:
+    """A `NotFoundError` escaping a route (no photoset/job/dataset with that id): 404 with its message,
+    the body `HTTPException(404, detail=...)` would give."""
+    return JSONResponse({"detail": str(exc)}, status_code=status.HTTP_404_NOT_FOUND)
+
+
+def create_app(settings: Settings | None = None, tasks: Tasks | None = None) -> FastAPI:
     """The app for `settings` (default: from the IBR_* environment).
 
-    `tasks` is the `worker.tasks.Tasks` used to enqueue jobs (default: made from the settings; the
+    `tasks` is the `server.jobs.tasks.Tasks` used to enqueue jobs (default: made from the settings; the
     consumer that executes them is started separately: `ibr serve` or `ibr worker`).
     """
     settings = settings or Settings()
     storage = Storage(settings.storage)
     if tasks is None:
-        from worker.tasks import make_tasks
-
         tasks = make_tasks(settings)
 
     @asynccontextmanager
@@ -58,6 +63,7 @@ def create_app(settings: Settings | None = None, tasks: Any = None) -> FastAPI:
         app.add_middleware(
             CORSMiddleware, allow_origins=settings.cors_origins, allow_methods=["*"], allow_headers=["*"]
         )
+    app.add_exception_handler(NotFoundError, not_found)
     for module in (health, photosets, jobs, datasets, sessions):
         app.include_router(module.router)
     web = settings.web_dir

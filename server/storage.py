@@ -21,43 +21,24 @@ import fcntl
 import json
 import logging
 import os
-import re
 import secrets
 import shutil
-import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 from proto.manifest import write_json_atomic
+from server.ids import check_id, is_id, new_id, now_ms
+from server.jobs.records import JobRecord
 
 log = logging.getLogger(__name__)
 
-ID_PATTERN = r"^[0-9a-f]{16}$"
-_ID_RE = re.compile(ID_PATTERN)
-
 
 class NotFoundError(KeyError):
-    """No photoset/job/dataset with that id."""
+    """No photoset/job/dataset with that id (the API answers 404 with this message)."""
 
     def __str__(self) -> str:
         return str(self.args[0]) if self.args else "not found"
-
-
-def new_id() -> str:
-    """A fresh random id: 16 lowercase hex digits."""
-    return secrets.token_hex(8)
-
-
-def check_id(value: str) -> str:
-    """`value` if it is a well-formed id; ValueError otherwise (keeps ids out of path tricks)."""
-    if not _ID_RE.match(value):
-        raise ValueError(f"malformed id {value!r} (expected 16 hex digits)")
-    return value
-
-
-def now_ms() -> float:
-    return round(time.time() * 1000.0, 1)
 
 
 class Storage:
@@ -97,19 +78,20 @@ class Storage:
     def job_dir(self, jid: str) -> Path:
         return self.root / "jobs" / check_id(jid)
 
-    def create_job(self, record: dict[str, Any]) -> dict[str, Any]:
+    def create_job(self, record: JobRecord) -> JobRecord:
         write_json_atomic(record, str(self.job_path(record["id"])))
         return record
 
-    def get_job(self, jid: str) -> dict[str, Any]:
-        return _read_json(self.job_path(jid), f"job {jid}")
+    def get_job(self, jid: str) -> JobRecord:
+        """The job's record as stored (not validated: records of older versions load unchanged)."""
+        return cast(JobRecord, _read_json(self.job_path(jid), f"job {jid}"))
 
-    def list_jobs(self) -> list[dict[str, Any]]:
+    def list_jobs(self) -> list[JobRecord]:
         out = []
         for p in sorted((self.root / "jobs").glob("*.json")):
-            if _ID_RE.match(p.stem):
+            if is_id(p.stem):
                 with contextlib.suppress(NotFoundError, ValueError):
-                    out.append(_read_json(p, p.stem))
+                    out.append(cast(JobRecord, _read_json(p, p.stem)))
         return out
 
     @contextlib.contextmanager
@@ -123,9 +105,7 @@ class Storage:
             finally:
                 fcntl.flock(f.fileno(), fcntl.LOCK_UN)
 
-    def update_job(
-        self, jid: str, change: Callable[[dict[str, Any]], dict[str, Any] | None]
-    ) -> dict[str, Any]:
+    def update_job(self, jid: str, change: Callable[[JobRecord], JobRecord | None]) -> JobRecord:
         """Read-modify-write a job record under its lock. `change` edits the dict in place (or returns
         None to leave it untouched); the new record is written atomically and returned."""
         with self.job_lock(jid):
@@ -138,9 +118,6 @@ class Storage:
                 rec["updated_ms"] = now_ms()
                 write_json_atomic(rec, str(self.job_path(jid)))
             return rec
-
-    def delete_job_files(self, jid: str) -> None:
-        shutil.rmtree(self.job_dir(jid), ignore_errors=True)
 
     # ------------------------------------------------------------------------------------ datasets
     def dataset_dir(self, did: str) -> Path:
@@ -159,7 +136,7 @@ class Storage:
         """Published datasets only (staging folders start with "." and are skipped)."""
         out = []
         for d in sorted((self.root / "datasets").iterdir()):
-            if d.is_dir() and _ID_RE.match(d.name):
+            if d.is_dir() and is_id(d.name):
                 with contextlib.suppress(NotFoundError, ValueError):
                     out.append(_read_json(d / "dataset.json", d.name))
         return sorted(out, key=lambda m: m.get("created_ms", 0))

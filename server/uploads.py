@@ -16,7 +16,6 @@ import json
 import logging
 import shutil
 import stat
-import tempfile
 import zipfile
 from collections.abc import Awaitable, Callable, MutableMapping
 from pathlib import Path, PurePosixPath
@@ -24,7 +23,8 @@ from typing import IO, Any
 
 from PIL import Image, UnidentifiedImageError
 
-from server.storage import Storage, now_ms
+from server.ids import now_ms
+from server.storage import Storage
 
 log = logging.getLogger(__name__)
 
@@ -208,8 +208,3 @@ class PhotosetWriter:
 
     def discard(self) -> None:
         shutil.rmtree(self.tmp, ignore_errors=True)
-
-
-def spooled() -> IO[bytes]:
-    """A temporary file for an upload part (on disk past 1 MiB)."""
-    return tempfile.SpooledTemporaryFile(max_size=CHUNK)

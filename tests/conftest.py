@@ -5,7 +5,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-# Same as the `ibr` dispatcher (proto/cli.py): OpenBLAS threads slow the many small products down.
+# Same as the `ibr` dispatcher (cli/main.py): OpenBLAS threads slow the many small products down.
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import pytest  # noqa: E402

@@ -13,7 +13,8 @@ from numpy.typing import NDArray
 
 from proto.cameras import Camera
 
-# Sample sources and superpixel flags are part of the package format: defined once, in proto.package.
+# Sample sources, superpixel flags and the warp-operator layout are part of the package format:
+# defined once, in proto.package.
 from proto.package import (  # noqa: F401  (re-exported for the stages)
     SOURCE_MVS,
     SOURCE_SFM,
@@ -24,6 +25,7 @@ from proto.package import (  # noqa: F401  (re-exported for the stages)
     SP_SKY,
     SP_TARGET,
     SP_UNUSABLE,
+    ImageWarp,
 )
 
 
@@ -114,10 +116,7 @@ class Superpixels:
     images: list[ImageSuperpixels]
 
 
-# --- after superpixels (depth synthesis issue) --------------------------------------------------
-
-# SP_TARGET: too few reconstructed pixels · SP_FILLED: target that received synthesized samples ·
-# SP_HOLE: target left without depth · SP_SKY: labelled sky · SP_UNUSABLE: no sample at all, never drawn.
+# --- after superpixels (the SP_* flags are explained in proto.package) ---------------------------
 
 
 @dataclass
@@ -157,32 +156,11 @@ class Correspondences:
 
 
 @dataclass
-class ImageWarp:
-    """Per-superpixel warp operators of one image (ragged arrays with offsets, S superpixels)."""
-
-    grid_origin: NDArray[np.float32]
-    """(S, 2) top-left vertex (x, y) of each grid, pixels."""
-    grid_shape: NDArray[np.int32]
-    """(S, 2) vertices (nx, ny) of each grid; 0 for unusable superpixels."""
-    cell_size: float
-    vertex_offset: NDArray[np.int64]
-    """(S+1,) start of each superpixel's vertices in the flat vertex arrays (row-major in the grid)."""
-    sample_offset: NDArray[np.int64]
-    """(S+1,) start of each superpixel's operator samples in `sample_index`."""
-    sample_index: NDArray[np.int32]
-    """(Σ n_s,) index into the image's samples (ImageSynthesis.samples) used by each operator."""
-    operator_offset: NDArray[np.int64]
-    """(S+1,) start of each superpixel's operator block in `operators`."""
-    operators: NDArray[np.complex64]
-    """flat; block of superpixel s is (n_v, n_s) row-major: warped vertices = W @ projected samples,
-    both as complex x + i·y pixel positions."""
-    condition_numbers: NDArray[np.float32]
-    """(S,) condition number of each normal matrix (0 for unusable)."""
-
-
-@dataclass
 class Warps:
+    """warp_operators → the warp operators of every image (all superpixels unusable when unregistered)."""
+
     images: list[ImageWarp]
+    """Per ingested image; `sample_index` indexes ImageSynthesis.samples of the same image."""
     stats: dict[str, float] = field(default_factory=dict)
-    """Totals over the images (usable, borrowed, worst_condition_number, triangles…); added by
-    warp_operators (additive change)."""
+    """Totals over the images (usable, borrowed, worst_condition_number, triangles…) for the
+    manifest's `warp_stats`."""

@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from worker.pipeline import Pipeline, ProgressFn, Stage, hash_files
+from worker.publish import publish_build
 
 log = logging.getLogger(__name__)
 
@@ -35,8 +36,6 @@ STAGE_ORDER: tuple[str, ...] = (
     "proxy_mesh",
 )
 """Publishing (manifest + package files, atomically) follows the stages: see worker.publish."""
-
-IMAGE_SUFFIXES = {".jpg", ".jpeg", ".png", ".JPG", ".JPEG", ".PNG"}
 
 
 class BuildError(Exception):
@@ -101,7 +100,7 @@ def make_pipeline(photos_dir: Path, out_dir: Path, cameras_file: Path | None = N
         cache_dir=out_dir / "cache",
         source_key=hash_files(photos + extra),
         inputs={"photos": photos, "known_cameras": cameras_file, "out_dir": out_dir},
-        progress=progress or (lambda name, frac: None),
+        progress=progress or (lambda _stage, _fraction: None),
     )
 
 
@@ -126,8 +125,6 @@ def run_build(photos_dir: Path, out_dir: Path, cameras_file: Path | None = None,
         if on_pipeline:
             on_pipeline(pipe)
         results = pipe.run(until=until)
-        from worker.publish import publish_build
-
         return publish_build(out_dir, pipe, results)
     except BuildError as e:
         log.error("build failed: %s", e)

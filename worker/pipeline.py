@@ -96,7 +96,7 @@ class Pipeline:
     """Hash of everything outside the stages that determines the result (input photo bytes)."""
     inputs: dict[str, Any] = field(default_factory=dict)
     """Named constants stages may depend on (e.g. "photos": list of paths); covered by source_key."""
-    progress: ProgressFn = field(default=lambda name, frac: None)
+    progress: ProgressFn = field(default=lambda _stage, _fraction: None)
     timings: dict[str, float] = field(default_factory=dict)
     cached: dict[str, bool] = field(default_factory=dict)
     _keys: dict[str, str] = field(default_factory=dict)

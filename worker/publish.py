@@ -15,7 +15,9 @@ from typing import Any
 import numpy as np
 
 from proto.manifest import MANIFEST_NAME, image_entry, new_manifest, write_json_atomic
+from proto.package import write_package
 from worker.artifacts import SOURCE_MVS, SOURCE_SFM
+from worker.package_arrays import build_package, manifest_sections
 from worker.pipeline import Pipeline
 
 log = logging.getLogger(__name__)
@@ -53,11 +55,8 @@ def publish_build(out_dir: Path, pipe: Pipeline, results: dict[str, Any]) -> dic
     extra["warnings"] = warnings
     doc = new_manifest(images, pipe.timings, **extra)
     if "warp_operators" in results:
-        # Packaged warp dataset (added by the warp/package owner): write_package stores the package files
-        # first, then this manifest plus its `package`/`files`/`effects` sections: still the commit point.
-        from proto.package import write_package
-        from worker.package_arrays import build_package, manifest_sections
-
+        # write_package stores the package files first, then this manifest plus its `package`/`files`/
+        # `effects` sections, so the manifest stays the commit point of a build with a package too.
         doc.update(manifest_sections(results))
         doc = write_package(out_dir, build_package(results), doc)
     else:

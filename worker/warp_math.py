@@ -32,9 +32,8 @@ that is still degenerate (an image with a single sample position) the superpixel
 operator cannot express "translate only" (it would need a constant term), which is why the neighbours
 are borrowed instead. Superpixels without samples are unusable (grid_shape 0, no operator).
 
-Grid layout: vertex (i, j), i along x in [0, nx), j along y in [0, ny), has index k = j·nx + i and rest
-position grid_origin + cell_size·(i, j). Cell (i, j) has triangles (v00, v10, v11) and (v00, v11, v01),
-v00 = (i, j), v10 = (i+1, j), v11 = (i+1, j+1), v01 = (i, j+1); cells in row-major order.
+Grid layout (vertex order, triangles) and the ragged arrays the operators are stored in:
+proto.package.ImageWarp.
 """
 
 from __future__ import annotations
@@ -50,7 +49,7 @@ from numpy.typing import NDArray
 from scipy import ndimage
 from scipy.spatial import cKDTree
 
-from worker.artifacts import ImageWarp
+from proto.package import ImageWarp
 from worker.grouping import group_median
 
 log = logging.getLogger(__name__)
@@ -368,81 +367,19 @@ def compute_image_warp(labels: NDArray[np.integer], sample_xy: NDArray[np.floati
     origin, shape = superpixel_grids(labels, S, params.cell_size)
     if usable is not None:
         shape[~np.asarray(usable, bool)] = 0
-    sample_sp = assign_samples(labels, xy)
-    if sample_depth is not None and math.isfinite(params.max_depth_deviation):
-        sample_sp = reject_depth_outliers(sample_sp, np.asarray(sample_depth, np.float64).reshape(-1), S,
-                                          params.max_depth_deviation)
-    chosen, own_off = select_samples(sample_sp, xy, origin, shape, params)
-    if params.seam_samples > 0 and sample_depth is not None:
-        depth = np.asarray(sample_depth, np.float64).reshape(-1)
-        chosen, own_off = add_seam_samples(labels, xy, sample_sp, depth, origin, shape, chosen, own_off,
-                                           params)
+    sample_sp, chosen, own_off = _choose_operator_samples(labels, xy, sample_depth, origin, shape, S, params)
     n_own = np.diff(own_off)
     no_samples = (shape[:, 0] > 0) & (n_own == 0)
     shape[no_samples] = 0
 
-    # degenerate fits borrow neighbours (only a handful of superpixels per image: a light loop)
-    fit_lists: dict[int, NDArray[np.int64]] = {}
-    degenerate_unusable = 0
-    spreads = _group_spread(z_all[chosen], own_off)
-    degenerate = np.flatnonzero((shape[:, 0] > 0) & (spreads < params.min_fit_spread_px))
-    if len(degenerate):
-        pool = np.flatnonzero(sample_sp >= 0)
-        tree = cKDTree(xy[pool]) if len(pool) else None
-        for s in degenerate:
-            own = chosen[own_off[s]:own_off[s + 1]]
-            extra = np.zeros(0, np.int64)
-            if tree is not None:
-                k = min(len(pool), params.neighbor_samples + int(n_own[s]))
-                _, nn = tree.query(xy[own].mean(axis=0), k=k)
-                nn = pool[np.atleast_1d(nn)]
-                extra = nn[sample_sp[nn] != s][: params.neighbor_samples]
-            fit = np.concatenate([own, extra])
-            if _spread(z_all[fit]) < params.min_fit_spread_px:
-                shape[s] = 0
-                degenerate_unusable += 1
-            else:
-                fit_lists[int(s)] = fit
+    fit_lists, still_degenerate = _borrow_neighbour_fits(xy, z_all, sample_sp, chosen, own_off, n_own, shape,
+                                                         params)
+    shape[still_degenerate] = 0
     usable_now = shape[:, 0] > 0
-    n_fit = np.where(usable_now, n_own, 0)
-    for sp_id, fit in fit_lists.items():
-        n_fit[sp_id] = len(fit)
-    n_data = np.where(usable_now, n_own, 0)
-
-    sample_offset = np.zeros(S + 1, np.int64)
-    np.cumsum(n_fit, out=sample_offset[1:])
-    sample_index = np.empty(int(sample_offset[-1]), np.int32)
-    plain = usable_now.copy()
-    plain[list(fit_lists)] = False
-    # vectorised copy of the non-degenerate superpixels' own samples
-    ps = np.flatnonzero(plain)
-    lens = n_own[ps]
-    src = np.repeat(own_off[ps], lens) + _ranges(lens)
-    dst = np.repeat(sample_offset[ps], lens) + _ranges(lens)
-    sample_index[dst] = chosen[src]
-    for sp_id, fit in fit_lists.items():
-        sample_index[sample_offset[sp_id]:sample_offset[sp_id + 1]] = fit
-
-    n_v = np.where(usable_now, shape[:, 0] * shape[:, 1], 0).astype(np.int64)
-    vertex_offset = np.zeros(S + 1, np.int64)
-    np.cumsum(n_v, out=vertex_offset[1:])
-    operator_offset = np.zeros(S + 1, np.int64)
-    np.cumsum(n_v * n_fit, out=operator_offset[1:])
-    operators = np.zeros(int(operator_offset[-1]), np.complex64)
-    cond = np.zeros(S, np.float32)
-
-    keys = shape[:, 0].astype(np.int64) * 100_003 + shape[:, 1]
-    for key in np.unique(keys[usable_now]):
-        members = np.flatnonzero(usable_now & (keys == key))
-        nx, ny = int(shape[members[0], 0]), int(shape[members[0], 1])
-        W, c = _solve_group(members, nx, ny, origin, z_all, sample_index, sample_offset, n_fit, n_data,
-                            params)
-        cond[members] = c
-        # scatter each (n_v, n_fit) block, row-major, to its offset (padding columns dropped)
-        nf_m = n_fit[members]
-        keep = np.broadcast_to(np.arange(W.shape[2])[None, None, :] < nf_m[:, None, None], W.shape)
-        bb, rr, cc = np.nonzero(keep)
-        operators[operator_offset[members][bb] + rr * nf_m[bb] + cc] = W[bb, rr, cc]
+    n_fit, n_data, sample_offset, sample_index = _operator_sample_layout(chosen, own_off, n_own, usable_now,
+                                                                         fit_lists, S)
+    vertex_offset, operator_offset, operators, cond = _assemble_operators(
+        shape, usable_now, origin, z_all, sample_index, sample_offset, n_fit, n_data, params, S)
 
     warp = ImageWarp(
         grid_origin=np.where(usable_now[:, None], origin, 0).astype(np.float32),
@@ -460,12 +397,127 @@ def compute_image_warp(labels: NDArray[np.integer], sample_xy: NDArray[np.floati
         n_usable=int(usable_now.sum()),
         n_no_samples=int(no_samples.sum()),
         n_borrowed=len(fit_lists),
-        n_degenerate_unusable=degenerate_unusable,
+        n_degenerate_unusable=len(still_degenerate),
         worst_condition_number=float(cond.max()) if S else 0.0,
         triangles=int(2 * np.sum(np.where(usable_now, (shape[:, 0] - 1) * (shape[:, 1] - 1), 0))),
         operator_bytes=int(operators.nbytes),
     )
     return warp, stats
+
+
+def _choose_operator_samples(labels: NDArray[np.integer], xy: NDArray[np.float64],
+                             sample_depth: NDArray[np.floating] | None, origin: NDArray[np.float64],
+                             shape: NDArray[np.int32], S: int, params: WarpParams,
+                             ) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:
+    """Superpixel of each sample (−1: not fitted) and each superpixel's reprojection samples.
+
+    Returns (sample_sp (M,), chosen sample indices grouped by superpixel, (S+1,) offsets): the own
+    samples left after depth-outlier rejection, stratified and capped, then any seam samples.
+    """
+    sample_sp = assign_samples(labels, xy)
+    if sample_depth is not None and math.isfinite(params.max_depth_deviation):
+        sample_sp = reject_depth_outliers(sample_sp, np.asarray(sample_depth, np.float64).reshape(-1), S,
+                                          params.max_depth_deviation)
+    chosen, own_off = select_samples(sample_sp, xy, origin, shape, params)
+    if params.seam_samples > 0 and sample_depth is not None:
+        depth = np.asarray(sample_depth, np.float64).reshape(-1)
+        chosen, own_off = add_seam_samples(labels, xy, sample_sp, depth, origin, shape, chosen, own_off,
+                                           params)
+    return sample_sp, chosen, own_off
+
+
+def _borrow_neighbour_fits(xy: NDArray[np.float64], z_all: NDArray[np.complex128],
+                           sample_sp: NDArray[np.int64], chosen: NDArray[np.int64],
+                           own_off: NDArray[np.int64], n_own: NDArray[np.int64], shape: NDArray[np.int32],
+                           params: WarpParams) -> tuple[dict[int, NDArray[np.int64]], NDArray[np.int64]]:
+    """Similarity-fit samples of the degenerate superpixels (own samples + borrowed neighbours).
+
+    Returns ({superpixel: fit sample indices} for those the neighbours make non-degenerate, the
+    superpixels that stay degenerate). A light loop: only a handful of superpixels per image.
+    """
+    fit_lists: dict[int, NDArray[np.int64]] = {}
+    still_degenerate: list[int] = []
+    spreads = _group_spread(z_all[chosen], own_off)
+    degenerate = np.flatnonzero((shape[:, 0] > 0) & (spreads < params.min_fit_spread_px))
+    if len(degenerate):
+        pool = np.flatnonzero(sample_sp >= 0)
+        tree = cKDTree(xy[pool]) if len(pool) else None
+        for s in degenerate:
+            own = chosen[own_off[s]:own_off[s + 1]]
+            extra = np.zeros(0, np.int64)
+            if tree is not None:
+                k = min(len(pool), params.neighbor_samples + int(n_own[s]))
+                _, nn = tree.query(xy[own].mean(axis=0), k=k)
+                nn = pool[np.atleast_1d(nn)]
+                extra = nn[sample_sp[nn] != s][: params.neighbor_samples]
+            fit = np.concatenate([own, extra])
+            if _spread(z_all[fit]) < params.min_fit_spread_px:
+                still_degenerate.append(int(s))
+            else:
+                fit_lists[int(s)] = fit
+    return fit_lists, np.array(still_degenerate, np.int64)
+
+
+def _operator_sample_layout(chosen: NDArray[np.int64], own_off: NDArray[np.int64], n_own: NDArray[np.int64],
+                            usable: NDArray[np.bool_], fit_lists: dict[int, NDArray[np.int64]],
+                            S: int) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64],
+                                             NDArray[np.int32]]:
+    """Operator columns of every usable superpixel: its own samples, or its borrowed fit list.
+
+    Returns (n_fit (S,) columns, n_data (S,) of them in the reprojection term, (S+1,) sample_offset,
+    sample_index).
+    """
+    n_fit = np.where(usable, n_own, 0)
+    for sp_id, fit in fit_lists.items():
+        n_fit[sp_id] = len(fit)
+    n_data = np.where(usable, n_own, 0)
+
+    sample_offset = np.zeros(S + 1, np.int64)
+    np.cumsum(n_fit, out=sample_offset[1:])
+    sample_index = np.empty(int(sample_offset[-1]), np.int32)
+    plain = usable.copy()
+    plain[list(fit_lists)] = False
+    # vectorised copy of the non-degenerate superpixels' own samples
+    ps = np.flatnonzero(plain)
+    lens = n_own[ps]
+    src = np.repeat(own_off[ps], lens) + _ranges(lens)
+    dst = np.repeat(sample_offset[ps], lens) + _ranges(lens)
+    sample_index[dst] = chosen[src]
+    for sp_id, fit in fit_lists.items():
+        sample_index[sample_offset[sp_id]:sample_offset[sp_id + 1]] = fit
+    return n_fit, n_data, sample_offset, sample_index
+
+
+def _assemble_operators(shape: NDArray[np.int32], usable: NDArray[np.bool_], origin: NDArray[np.float64],
+                        z_all: NDArray[np.complex128], sample_index: NDArray[np.int32],
+                        sample_offset: NDArray[np.int64], n_fit: NDArray[np.int64], n_data: NDArray[np.int64],
+                        params: WarpParams, S: int) -> tuple[NDArray[np.int64], NDArray[np.int64],
+                                                             NDArray[np.complex64], NDArray[np.float32]]:
+    """Solve the operators of all usable superpixels, one batch per grid shape, into the flat layout.
+
+    Returns (vertex_offset (S+1,), operator_offset (S+1,), operators (complex64), condition numbers (S,)).
+    """
+    n_v = np.where(usable, shape[:, 0] * shape[:, 1], 0).astype(np.int64)
+    vertex_offset = np.zeros(S + 1, np.int64)
+    np.cumsum(n_v, out=vertex_offset[1:])
+    operator_offset = np.zeros(S + 1, np.int64)
+    np.cumsum(n_v * n_fit, out=operator_offset[1:])
+    operators = np.zeros(int(operator_offset[-1]), np.complex64)
+    cond = np.zeros(S, np.float32)
+
+    keys = shape[:, 0].astype(np.int64) * 100_003 + shape[:, 1]
+    for key in np.unique(keys[usable]):
+        members = np.flatnonzero(usable & (keys == key))
+        nx, ny = int(shape[members[0], 0]), int(shape[members[0], 1])
+        W, c = _solve_group(members, nx, ny, origin, z_all, sample_index, sample_offset, n_fit, n_data,
+                            params)
+        cond[members] = c
+        # scatter each (n_v, n_fit) block, row-major, to its offset (padding columns dropped)
+        nf_m = n_fit[members]
+        keep = np.broadcast_to(np.arange(W.shape[2])[None, None, :] < nf_m[:, None, None], W.shape)
+        bb, rr, cc = np.nonzero(keep)
+        operators[operator_offset[members][bb] + rr * nf_m[bb] + cc] = W[bb, rr, cc]
+    return vertex_offset, operator_offset, operators, cond
 
 
 def _ranges(lengths: NDArray[np.int64]) -> NDArray[np.int64]:

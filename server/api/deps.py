@@ -25,7 +25,7 @@ def get_storage(request: Request) -> Storage:
 
 
 def get_tasks(request: Request) -> Any:
-    """The `worker.tasks.Tasks` of this process (enqueues jobs)."""
+    """The `server.jobs.tasks.Tasks` of this process (enqueues jobs)."""
     return request.app.state.tasks
 
 

@@ -6,6 +6,7 @@ Sizes are bytes, durations seconds unless the name says otherwise.
 
 from __future__ import annotations
 
+import hmac
 import json
 from pathlib import Path
 from typing import Annotated, Any
@@ -13,7 +14,7 @@ from typing import Annotated, Any
 from pydantic import BaseModel, Field, field_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
-REPO_ROOT = Path(__file__).resolve().parents[2]
+from client import WEB_ROOT
 
 
 class TokenSpec(BaseModel):
@@ -42,8 +43,8 @@ class Settings(BaseSettings):
     Empty: `ibr serve` generates a dev token and prints it."""
     cors_origins: Annotated[list[str], NoDecode] = Field(default_factory=list)
     """IBR_CORS_ORIGINS: comma-separated origins allowed by CORS ("*" for any)."""
-    web_dir: Path = REPO_ROOT / "client" / "web"
-    """Static web client served at / when the folder exists."""
+    web_dir: Path = WEB_ROOT
+    """Static web client served at / when the folder exists (default: the installed client package)."""
 
     # uploads
     max_upload_bytes: int = 2 * 1024**3
@@ -102,8 +103,6 @@ class Settings(BaseSettings):
 
     def token(self, value: str | None) -> TokenSpec | None:
         """The TokenSpec of a presented token, None when unknown (constant-time comparison)."""
-        import hmac
-
         if not value:
             return None
         found = None

@@ -41,9 +41,6 @@ class NewestSlot(Generic[T]):
         self._event.set()
         return replaced
 
-    def peek(self) -> Pending[T] | None:
-        return self._pending
-
     async def take(self, timeout: float | None = None) -> Pending[T] | None:
         """The pending item (removing it), waiting up to `timeout` seconds (None: forever) for one."""
         if self._pending is None:

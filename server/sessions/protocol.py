@@ -25,9 +25,11 @@ from proto.cameras import Camera, InvalidPoseError, intrinsics_from_fov
 from proto.messages import (
     PROTOCOL_VERSION,
     SUBPROTOCOL,
+    AnyClientMessage,
     Bounds,
     CloseCode,
     Error,
+    ErrorCode,
     FrameHeader,
     Hello,
     InputCamera,
@@ -149,8 +151,8 @@ class Session:
         self.dataset_id = dataset_id
         self.settings = settings
         self.slot: NewestSlot[Pose] = NewestSlot()
-        # (browser-client change, issue 6) arrival of the pose before the newest one, rendered or not:
-        # "moving" compares against it, see _render_loop.
+        # Arrivals of the newest pose and of the one before it, rendered or not: whether the camera
+        # is moving is judged from them (see _render_loop).
         self._last_arrival_s: float | None = None
         self._previous_arrival_s: float | None = None
         self.scene: LoadedScene | None = None
@@ -173,7 +175,7 @@ class Session:
         async with self._send_lock:
             await self.t.send_text(text)
 
-    async def error(self, code: str, message: str, seq: int | None = None) -> None:
+    async def error(self, code: ErrorCode, message: str, seq: int | None = None) -> None:
         self.errors += 1
         await self._send_text(Error(code=code, message=message, seq=seq).model_dump_json())
 
@@ -206,15 +208,18 @@ class Session:
         height: int,
         fov_y: float | None,
         intrinsics: tuple[float, float, float, float] | None,
-    ) -> str | None:
-        """Apply a viewport; returns an error message instead when it cannot be used."""
+    ) -> None:
+        """Apply a viewport; MessageError("invalid_viewport") when it cannot be used."""
         s = self.settings
         if width > s.max_width or height > s.max_height:
-            return f"viewport {width}×{height} exceeds the server's maximum {s.max_width}×{s.max_height}"
+            raise MessageError(
+                "invalid_viewport",
+                f"viewport {width}×{height} exceeds the server's maximum {s.max_width}×{s.max_height}",
+            )
         if intrinsics is not None:
             fx, fy, cx, cy = intrinsics
             if not (fx > 0 and fy > 0 and fx < 1e7 and fy < 1e7):
-                return "intrinsics need positive focal lengths below 1e7 px"
+                raise MessageError("invalid_viewport", "intrinsics need positive focal lengths below 1e7 px")
             K = np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1.0]])
         else:
             if fov_y is None:
@@ -224,10 +229,15 @@ class Session:
             try:
                 K = intrinsics_from_fov(float(fov_y), width, height)
             except InvalidPoseError as e:
-                return str(e)
+                raise MessageError("invalid_viewport", str(e)) from e
         self.width, self.height, self.K = width, height, K
         self.quality.width, self.quality.height = width, height
-        return None
+
+    def _check_mode(self, mode: str) -> None:
+        """MessageError("unknown_mode") unless the loaded scene renders `mode`."""
+        assert self.scene is not None
+        if mode not in self.scene.modes:
+            raise MessageError("unknown_mode", f"unknown mode {mode!r}; available: {self.scene.modes}")
 
     async def _await_hello(self) -> Hello | None:
         bad = 0
@@ -261,7 +271,7 @@ class Session:
                     await self.t.close(CloseCode.HELLO_EXPECTED, "too many invalid messages before hello")
                     return None
 
-    def _parse(self, raw: str | bytes) -> Hello | Pose | SetViewport | SetMode | StatsRequest:
+    def _parse(self, raw: str | bytes) -> AnyClientMessage:
         if isinstance(raw, bytes):
             raise MessageError("invalid_message", "client messages are JSON text, not binary")
         if len(raw) > MAX_TEXT_BYTES:
@@ -282,16 +292,16 @@ class Session:
                     log.error("%s", e)
                     await self.t.close(CloseCode.UNAVAILABLE, str(e)[:120])
                     return
-            problem = self._viewport(hello.width, hello.height, hello.fov_y, hello.intrinsics)
-            if problem is None and hello.mode not in self.scene.modes:
-                problem = f"unknown mode {hello.mode!r}; available: {self.scene.modes}"
-            if problem is not None:
-                await self.error("invalid_viewport" if "viewport" in problem else "invalid_message", problem)
+            try:
+                self._viewport(hello.width, hello.height, hello.fov_y, hello.intrinsics)
+                self._check_mode(hello.mode)
+            except MessageError as e:
+                await self.error(e.code, str(e))
                 hello = None
         scene = self.scene
         assert scene is not None
         try:
-            self.mode = hello.mode if hello.mode in scene.modes else scene.modes[0]
+            self.mode = hello.mode  # checked by _check_mode above
             self.quality = AdaptiveQuality(
                 self.width,
                 self.height,
@@ -328,15 +338,14 @@ class Session:
                 if raw is None:
                     return
                 try:
-                    msg = self._parse(raw)
+                    await self._handle(self._parse(raw))
                 except MessageError as e:
                     await self.error(e.code, str(e))
-                    continue
-                await self._handle(msg)
         finally:
             self._closed.set()
 
-    async def _handle(self, msg: Hello | Pose | SetViewport | SetMode | StatsRequest) -> None:
+    async def _handle(self, msg: AnyClientMessage) -> None:
+        """Act on one message after `Hello`; MessageError (answered with an `Error`) when it cannot."""
         if isinstance(msg, Pose):
             if msg.eye != "mono" or msg.frustum is not None:
                 self.notes.add("eye/frustum not implemented: rendering the symmetric mono view")
@@ -344,17 +353,10 @@ class Session:
             self._previous_arrival_s, self._last_arrival_s = self._last_arrival_s, now
             self.slot.put(msg, now, _unix_ms())
         elif isinstance(msg, SetViewport):
-            problem = self._viewport(msg.width, msg.height, msg.fov_y, msg.intrinsics)
-            if problem is not None:
-                await self.error("invalid_viewport", problem)
+            self._viewport(msg.width, msg.height, msg.fov_y, msg.intrinsics)
         elif isinstance(msg, SetMode):
-            assert self.scene is not None
             if msg.mode is not None:
-                if msg.mode not in self.scene.modes:
-                    await self.error(
-                        "unknown_mode", f"unknown mode {msg.mode!r}; available: {self.scene.modes}"
-                    )
-                    return
+                self._check_mode(msg.mode)
                 self.mode = msg.mode
             if msg.quality is not None:
                 self.quality.full_quality = msg.quality
@@ -365,7 +367,7 @@ class Session:
         elif isinstance(msg, StatsRequest):
             await self._send_text(self.stats().model_dump_json())
         elif isinstance(msg, Hello):
-            await self.error("invalid_message", "hello was already received; use set_viewport/set_mode")
+            raise MessageError("invalid_message", "hello was already received; use set_viewport/set_mode")
 
     async def _render_loop(self) -> None:
         previous_s: float | None = None
@@ -379,10 +381,10 @@ class Session:
                         await self._render(resting, moving=False)
                         resting = None
                     continue
-                # (browser-client change, issue 6) compare with the arrival of the pose just before
-                # this one (possibly replaced unrendered), not with the last *rendered* pose: when a
-                # frame takes longer than the rest delay, the latter made a camera that keeps moving
-                # look resting, so every frame was rendered full size, slower still (~1 fps on llvmpipe).
+                # Compare with the arrival of the pose just before this one (possibly replaced
+                # unrendered), not with the last *rendered* pose: when a frame takes longer than the
+                # rest delay, the latter would make a camera that keeps moving look resting, and every
+                # frame would be rendered full size, slower still (~1 fps on llvmpipe).
                 newest = pending.received_s == self._last_arrival_s
                 follows_s = self._previous_arrival_s if newest else previous_s
                 moving = self.quality.is_moving(pending.received_s, follows_s)

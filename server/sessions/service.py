@@ -5,8 +5,8 @@ Every session of the process shares it. Rendering and JPEG encoding run on a sin
 fighting over the two cores), never on the event loop. Packages load on a second thread so a session
 opening a large dataset does not stall the others' frames.
 
-Uses only the engine's public interface (server.render.engine: create_renderer, RenderRequest,
-mode_function/MODES) and proto.package.read_package.
+Uses only the engine's public interface (render.engine: create_renderer, RenderRequest; the mode
+list render.modes.modes_for) and proto.package.read_package.
 """
 
 from __future__ import annotations
@@ -18,13 +18,16 @@ import threading
 import time
 from collections import OrderedDict
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import cv2
 import numpy as np
 
 from proto.cameras import Camera, InvalidPoseError
+from proto.package import PackageError, read_package
+from render.engine import RenderRequest, create_renderer
+from render.modes import modes_for
 from server.core.config import Settings
 from server.storage import Storage
 
@@ -45,7 +48,6 @@ class LoadedScene:
     nbytes: int
     modes: list[str]
     users: int = 0
-    last_used: float = field(default_factory=time.monotonic)
 
 
 @dataclass
@@ -104,7 +106,6 @@ class RenderService:
             scene = self._scenes.get(dataset_id)
             if scene is not None:
                 scene.users += 1
-                scene.last_used = time.monotonic()
                 self._scenes.move_to_end(dataset_id)
                 return scene
         pending = self._loading.get(dataset_id)
@@ -116,15 +117,12 @@ class RenderService:
         scene = await asyncio.shield(pending)
         with self._lock:
             scene.users += 1
-            scene.last_used = time.monotonic()
             self._scenes[dataset_id] = scene
             self._scenes.move_to_end(dataset_id)
             self._evict()  # only after counting this user, so the new scene itself stays
         return scene
 
     async def _load(self, loop: asyncio.AbstractEventLoop, dataset_id: str) -> LoadedScene:
-        from proto.package import PackageError, read_package
-
         path = self.storage.dataset_dir(dataset_id)
         t0 = time.perf_counter()
         try:
@@ -146,10 +144,8 @@ class RenderService:
         return scene
 
     def _make_renderer(self, package: Any) -> tuple[Any, list[str]]:
-        from server.render.engine import MODES, create_renderer, mode_function
-
         renderer = create_renderer(package, self.backend)
-        modes = sorted(m for m in MODES if mode_function(m, self.backend) is not None)
+        modes = modes_for(self.backend)
         if "ours" in modes:
             modes.remove("ours")
             modes.insert(0, "ours")
@@ -158,7 +154,6 @@ class RenderService:
     def release(self, scene: LoadedScene) -> None:
         with self._lock:
             scene.users = max(0, scene.users - 1)
-            scene.last_used = time.monotonic()
             self._evict()
 
     def _evict(self) -> None:
@@ -190,8 +185,6 @@ class RenderService:
     def _render_sync(
         self, scene: LoadedScene, camera: Camera, mode: str, exclude: frozenset[int], quality: int
     ) -> RenderedFrame:
-        from server.render.engine import RenderRequest
-
         t0 = time.perf_counter()
         frame = scene.renderer.render(RenderRequest(camera=camera, mode=mode, exclude=exclude))
         t1 = time.perf_counter()

@@ -96,8 +96,8 @@ class Floor:
     """The pass-through floor on the renderer's own buffers and targets."""
 
     def __init__(self, renderer: Any) -> None:
-        from server.render.gl.context import gl_lock
-        from server.render.gl.passes import shader_source
+        from render.gl.context import gl_lock
+        from render.gl.passes import shader_source
 
         self.r = renderer
         self.gl = renderer.state.gl
@@ -123,9 +123,9 @@ class Floor:
     def frame(self, camera: Camera) -> float:
         """Draw this pose's triangles with the floor; returns its wall time in ms (JPEG included, the CPU
         warp that produced the vertices excluded)."""
-        from server.render.engine import RenderRequest
-        from server.render.gl.context import gl_lock
-        from server.render.reference import warp_selected
+        from render.engine import RenderRequest
+        from render.gl.context import gl_lock
+        from render.warp_geometry import warp_selected
 
         state = self.r.state
         cams, warped, _ = warp_selected(state, RenderRequest(camera=camera), False)
@@ -156,7 +156,7 @@ class Floor:
 
 
 def run(package_path: str, frames: int, width: int, height: int, pass_timings: bool = True) -> dict[str, Any]:
-    from server.render.engine import RenderConfig, RenderRequest, create_renderer
+    from render.engine import RenderConfig, RenderRequest, create_renderer
 
     package = read_package(package_path)
     t0 = time.perf_counter()

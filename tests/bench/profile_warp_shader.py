@@ -75,10 +75,10 @@ def vertex_shader(vs: str, name: str) -> str:
 
 
 def run(package_path: str, n_poses: int, reps: int) -> dict[str, object]:
-    from server.render.engine import RenderRequest, create_renderer
-    from server.render.gl.context import gl_lock
-    from server.render.gl.passes import shader_source
-    from server.render.reference import warp_selected
+    from render.engine import RenderRequest, create_renderer
+    from render.gl.context import gl_lock
+    from render.gl.passes import shader_source
+    from render.warp_geometry import warp_selected
 
     package = read_package(package_path)
     renderer = create_renderer(package, backend="gl")

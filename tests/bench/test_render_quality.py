@@ -16,8 +16,8 @@ from pathlib import Path
 import pytest
 from conftest import shared_dataset
 
-from server.evaluation.cli import build_package
-from server.evaluation.leave_one_out import EvalOptions, evaluate_package
+from cli.eval import build_package
+from evaluation.leave_one_out import EvalOptions, evaluate_package
 
 BASELINES = ("ulr", "videomesh", "nearest")
 

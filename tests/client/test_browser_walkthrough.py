@@ -50,7 +50,7 @@ if not CHROMIUM.exists():
 def render_backend() -> str:
     """The GL backend when its modes are importable (EGL present), else the numpy reference."""
     try:
-        import server.render.gl.resources  # noqa: F401
+        import render.gl.resources  # noqa: F401
 
         return "gl"
     except ImportError:
@@ -77,7 +77,7 @@ class LiveServer:
         env = dict(os.environ, IBR_TOKENS=TOKEN)
         with open(self.log_dir / f"serve-{self.starts}.log", "wb") as out:
             self.proc = subprocess.Popen(
-                [sys.executable, "-m", "proto.cli", "serve", "--port", str(self.port),
+                [sys.executable, "-m", "cli.main", "serve", "--port", str(self.port),
                  "--storage", str(self.storage), "--backend", render_backend()],
                 cwd=REPO_ROOT, env=env, stdout=out, stderr=subprocess.STDOUT)
         wait_for_port(self.port, 60, self.proc)
@@ -356,7 +356,7 @@ def test_camera_path_records_and_downloads_in_the_render_format(uploaded: dict, 
     replayed = viewer_state(page)["pose"]["position"]
     np.testing.assert_allclose(replayed, doc["frames"][-1]["position"], atol=1e-9)
     # The document `ibr render --path` reads, parsed by its own parser.
-    from server.render.cli import camera_path_from_doc
+    from proto.camera_path import camera_path_from_doc
 
     parsed = camera_path_from_doc(doc)
     assert len(parsed.cameras) == len(doc["frames"]) and parsed.fps == 30

@@ -3,7 +3,6 @@ proto.package.write_package from the render tests' synthetic scene) and an app o
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 from typing import Any
 
@@ -11,16 +10,15 @@ import pytest
 
 from proto.package import write_package
 from server.core.config import Settings
-from server.storage import Storage, new_id, now_ms
+from server.ids import new_id, now_ms
+from server.storage import Storage
+from tests.render.synthetic_scene import make_package
 
 TOKEN = "test-token-0123456789"
 
 
 def publish_synthetic_dataset(storage: Storage, width: int = 160, height: int = 120) -> str:
     """Write the render tests' synthetic package as a published dataset; returns its id."""
-    sys.path.insert(0, str(Path(__file__).resolve().parent / "render"))
-    from synthetic_scene import make_package  # type: ignore[import-not-found]
-
     did = new_id()
     build = storage.root / "jobs" / did / "build"
     build.mkdir(parents=True)

@@ -69,7 +69,7 @@ class Server:
 
 def launch(storage: Path, port: int, env: dict[str, str], log: Path, *args: str) -> subprocess.Popen[bytes]:
     """Start `ibr serve` on `port` with exactly `env` (nothing inherited), its output to `log`."""
-    command = [sys.executable, "-m", "proto.cli", "serve", "--port", str(port), "--storage", str(storage)]
+    command = [sys.executable, "-m", "cli.main", "serve", "--port", str(port), "--storage", str(storage)]
     with open(log, "wb") as out:
         return subprocess.Popen(
             [*command, *args],
@@ -100,7 +100,7 @@ def synth_scene(out: Path, preset: str = "tiny") -> Path:
     if not (out / "cameras.json").is_file():
         shutil.rmtree(out, ignore_errors=True)
         subprocess.run(
-            [sys.executable, "-m", "proto.cli", "synth", preset, str(out)],
+            [sys.executable, "-m", "cli.main", "synth", preset, str(out)],
             cwd=REPO_ROOT,
             check=True,
             capture_output=True,

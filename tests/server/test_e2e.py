@@ -37,7 +37,7 @@ TOKEN = "e2e-token-abcdefghijkl"
 def backend() -> str:
     """The engine's default backend "gl" when its GL modes are present, else the numpy reference."""
     try:
-        import server.render.gl.resources  # noqa: F401
+        import render.gl.resources  # noqa: F401
 
         return "gl"
     except ImportError:

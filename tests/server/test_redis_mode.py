@@ -55,7 +55,7 @@ def test_killed_worker_mid_job_still_publishes_one_whole_dataset(tmp_path: Path,
                     [
                         sys.executable,
                         "-m",
-                        "proto.cli",
+                        "cli.main",
                         "worker",
                         "--storage",
                         str(storage),

@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 from PIL import Image
 
+from cli.build import main
 from proto.cameras import load_cameras_json, similarity_align
 from proto.manifest import STAGE_TIMING_KEYS, read_manifest
-from worker.build_cli import main
 
 DATASETS = Path(__file__).resolve().parents[2] / ".." / "shared" / "datasets"
 BAD = {"notes.jpg": "not a JPEG or PNG", "truncated.jpg": "truncated", "tiny.png": "too small",

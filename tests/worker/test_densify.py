@@ -162,7 +162,7 @@ def test_synthetic_street_depth_matches_ground_truth(tmp_path) -> None:
     from worker.artifacts import SOURCE_MVS
     from worker.build import BuildConfig, make_pipeline
 
-    synth_cli = pytest.importorskip("worker.synthetic.cli", reason="synthetic simulator not available")
+    synth_cli = pytest.importorskip("cli.synth", reason="synthetic simulator not available")
     spec = tmp_path / "spec.json"
     spec.write_text(json.dumps({"preset": "street", "n_novel_on_path": 0, "novel_off_path": []}))
     scene = tmp_path / "street"

@@ -28,6 +28,7 @@ from typing import Any
 
 import cv2
 import numpy as np
+import pycolmap
 
 from proto.cameras import Camera, load_cameras_json
 from worker.artifacts import Calibration, Ingested
@@ -134,8 +135,6 @@ def _write_images(ingested: Ingested, image_dir: Path) -> list[str]:
 
 def _extract_and_match(config: Config, db_path: Path, image_dir: Path, rel_names: list[str],
                        camera_mode: Any) -> None:
-    import pycolmap
-
     reader = pycolmap.ImageReaderOptions()
     reader.camera_model = config.camera_model
     extraction = pycolmap.FeatureExtractionOptions()
@@ -157,8 +156,6 @@ def _extract_and_match(config: Config, db_path: Path, image_dir: Path, rel_names
 
 
 def _mapper_options(config: Config, n_images: int) -> Any:
-    import pycolmap
-
     opts = pycolmap.IncrementalPipelineOptions()
     opts.num_threads = config.num_threads
     opts.random_seed = config.random_seed
@@ -169,8 +166,6 @@ def _mapper_options(config: Config, n_images: int) -> Any:
 
 def run_sfm(config: Config, ingested: Ingested, work: Path) -> Calibration:
     """Incremental SfM from scratch."""
-    import pycolmap
-
     image_dir, db_path, out_path = work / "images", work / "database.db", work / "sparse"
     out_path.mkdir(parents=True, exist_ok=True)
     rel = _write_images(ingested, image_dir)
@@ -193,8 +188,6 @@ def load_known_cameras(source: Path, ingested: Ingested) -> tuple[list[Camera | 
     warnings: list[str] = []
     given: dict[str, Camera] = {}
     if source.is_dir():
-        import pycolmap
-
         try:
             rec = pycolmap.Reconstruction(str(source))
         except Exception as e:  # pycolmap raises plain RuntimeError/ValueError on a bad folder
@@ -227,8 +220,6 @@ def load_known_cameras(source: Path, ingested: Ingested) -> tuple[list[Camera | 
 
 def run_known(config: Config, ingested: Ingested, known: Path, work: Path) -> Calibration:
     """Features + matching + triangulation with fixed, given poses and intrinsics."""
-    import pycolmap
-
     cams, warnings = load_known_cameras(known, ingested)
     keep = [i for i, c in enumerate(cams) if c is not None]
     if len(keep) < MIN_REGISTERED:

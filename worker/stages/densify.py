@@ -529,6 +529,7 @@ def read_colmap_array(path: Path) -> NDArray[np.float32]:
 
 def run_patch_match(config: Config, ingest: Ingested, calibrate: Calibration, out_dir: Path) -> DenseDepth:
     """COLMAP patch-match stereo (needs pycolmap built with CUDA) over the registered images."""
+    # lazy: optional dependency here — only this CUDA path needs pycolmap, the plane sweep runs without it
     import pycolmap
 
     cache = Path(out_dir) / "cache"
@@ -576,6 +577,7 @@ def _count(ingest: Ingested, calibrate: Calibration) -> int:
 
 def stage(config: Config) -> Stage:
     try:
+        # lazy: optional dependency here — without pycolmap (or its CUDA build) the stage plane-sweeps
         import pycolmap
 
         cuda = bool(pycolmap.has_cuda) and config.use_cuda

@@ -195,6 +195,29 @@ class _Sources:
         return self.xy[order], self.depth[order], offsets
 
 
+@dataclass
+class _Pixels:
+    """An image's linear pixel ids (y·width + x) grouped by superpixel: `s` owns
+    ids[offsets[s]:offsets[s+1]]."""
+
+    ids: IntArray
+    offsets: IntArray
+    width: int
+
+    def of(self, s: int) -> IntArray:
+        """The pixel ids of superpixel `s`."""
+        return self.ids[self.offsets[s]:self.offsets[s + 1]]
+
+    def random(self, s: int, n: int, rng: np.random.Generator,
+               allowed: NDArray[np.bool_] | None = None) -> IntArray:
+        """Up to `n` distinct random pixel ids of superpixel `s` (see random_pixels)."""
+        return random_pixels(self.ids, self.offsets, s, n, rng, allowed)
+
+    def xy(self, ids: IntArray) -> FloatArray:
+        """(k, 2) pixel-centre positions (x, y) of linear pixel ids."""
+        return np.stack([ids % self.width, ids // self.width], axis=1).astype(np.float64)
+
+
 def synthesize_image(image: NDArray[np.uint8], sp: ImageSuperpixels, samples: ImageSamples,
                      config: Config, sky_mask: NDArray[np.bool_] | None = None,
                      sky_depth: float = float("nan"), seed: int | tuple[int, ...] = 0,
@@ -210,113 +233,184 @@ def synthesize_image(image: NDArray[np.uint8], sp: ImageSuperpixels, samples: Im
     pix, ok = sample_pixels(samples, (h, w))
     sample_sp = np.where(ok, flat_labels[pix], -1)
 
-    pixels, pix_off = _csr(flat_labels, n)  # pixel ids grouped by superpixel
+    pixels = _Pixels(*_csr(flat_labels, n), width=w)
     flags = np.zeros(n, dtype=np.uint8)
     target = target_mask(labels, samples, config.target_fraction, n)
-
-    # Sky: majority-sky targets get far depth and are not targets any more.
-    sky_xy = np.zeros((0, 2))
-    sky_d = np.zeros(0)
-    sky_sp = np.zeros(0, dtype=np.int64)
-    if sky_mask is not None and sky_mask.any() and math.isfinite(sky_depth) and sky_depth > 0:
-        sky_count = np.bincount(flat_labels[sky_mask.reshape(-1)], minlength=n)
-        is_sky = target & (sky_count > 0.5 * area)
-        flags[is_sky] |= SP_SKY
-        target &= ~is_sky
-        flat_sky = sky_mask.reshape(-1)
-        picks = [random_pixels(pixels, pix_off, s, config.samples_per_target, rng, flat_sky)
-                 for s in np.flatnonzero(is_sky).tolist()]
-        picked = np.concatenate(picks) if picks else np.zeros(0, np.int64)
-        sky_sp = flat_labels[picked]
-        sky_xy = np.stack([picked % w, picked // w], axis=1).astype(np.float64)
-        sky_d = np.full(picked.size, sky_depth)
+    is_sky, sky_xy, sky_d, sky_sp = _sky_samples(sky_mask, sky_depth, target, area, flat_labels, pixels,
+                                                 config, rng)
+    flags[is_sky] |= SP_SKY
+    target &= ~is_sky
     flags[target] |= SP_TARGET
 
     # Source samples: reconstructed samples of non-targets, plus sky samples.
     src_ok = ok & (sample_sp >= 0)
     src_ok[src_ok] &= ~target[sample_sp[src_ok]]
     xy_all = np.asarray(samples.xy, dtype=np.float64).reshape(-1, 2)
+    depth_all = np.asarray(samples.depth, dtype=np.float64)
     sources = _Sources(
         xy=np.concatenate([xy_all[src_ok], sky_xy]),
-        depth=np.concatenate([np.asarray(samples.depth, dtype=np.float64)[src_ok], sky_d]),
+        depth=np.concatenate([depth_all[src_ok], sky_d]),
         sp=np.concatenate([sample_sp[src_ok], sky_sp]),
     )
-    has_depth = np.bincount(sources.sp, minlength=n) > 0
-
     targets = np.flatnonzero(target)
+    filled, synth_xy, synth_d, synth_sp, iterations = _fill_targets(image, sp, targets, sources, pixels,
+                                                                    config, rng)
+    n_plane = 0
+    if config.plane_tolerance > 0 and synth_d:
+        synth_d, n_plane = _plane_refined_depths(synth_xy, synth_sp, synth_d, xy_all[src_ok],
+                                                 depth_all[src_ok], sample_sp[src_ok], sp, pixels, config)
 
+    hole = target & ~filled
+    flags[filled] |= SP_FILLED
+    flags[hole] |= SP_HOLE
+    out, n_synth = _samples_after_synthesis(samples, xy_all, depth_all, sky_xy, sky_d, synth_xy, synth_d)
+    flags[_unusable_superpixels(out, flat_labels, (h, w), area, hole, n)] |= SP_UNUSABLE
+    stats = _synthesis_stats(flags, int(targets.size), filled, hole, n_synth, n_plane, iterations, t0)
+    return ImageSynthesis(sp_flags=flags, samples=out, sky_mask=sky_mask), stats
+
+
+def _sky_samples(sky_mask: NDArray[np.bool_] | None, sky_depth: float, target: NDArray[np.bool_],
+                 area: IntArray, flat_labels: IntArray, pixels: _Pixels, config: Config,
+                 rng: np.random.Generator) -> tuple[NDArray[np.bool_], FloatArray, FloatArray, IntArray]:
+    """The targets that are mostly sky, and far-depth samples at random sky pixels of each.
+
+    Returns (is_sky (S,), xy (k, 2), depth (k,) = sky_depth, superpixel (k,)); no sky without a
+    non-empty mask and a finite positive sky depth.
+    """
+    n = len(target)
+    if not (sky_mask is not None and sky_mask.any() and math.isfinite(sky_depth) and sky_depth > 0):
+        return np.zeros(n, dtype=bool), np.zeros((0, 2)), np.zeros(0), np.zeros(0, dtype=np.int64)
+    sky_count = np.bincount(flat_labels[sky_mask.reshape(-1)], minlength=n)
+    is_sky = target & (sky_count > 0.5 * area)
+    flat_sky = sky_mask.reshape(-1)
+    picks = [pixels.random(s, config.samples_per_target, rng, flat_sky)
+             for s in np.flatnonzero(is_sky).tolist()]
+    picked = np.concatenate(picks) if picks else np.zeros(0, np.int64)
+    return is_sky, pixels.xy(picked), np.full(picked.size, sky_depth), flat_labels[picked]
+
+
+def _target_distances(image: NDArray[np.uint8], sp: ImageSuperpixels, targets: IntArray,
+                      config: Config) -> tuple[FloatArray, FloatArray]:
+    """(T, S) least path cost from each target on the adjacency graph (edge length = χ² of the two
+    superpixels' descriptors, cut at `path_limit`) and (T, S) χ² descriptor distance."""
+    n = sp.count
+    hist = lab_histograms(image, sp.labels, config.histogram_bins, n)
+    adj = np.asarray(sp.adjacency, dtype=np.int64).reshape(-1, 2)
+    # +tiny: identical neighbours still count as connected (csgraph drops explicit zeros).
+    length = chi2_pairs(hist[adj[:, 0]], hist[adj[:, 1]]) + 1e-12
+    graph = coo_matrix((length, (adj[:, 0], adj[:, 1])), shape=(n, n)).tocsr()
+    limit = config.path_limit if config.path_limit > 0 else np.inf
+    path = dijkstra(graph, directed=False, indices=targets, limit=limit)
+    similarity = chi2_matrix(hist[targets], hist)
+    return path, similarity
+
+
+def _fill_targets(image: NDArray[np.uint8], sp: ImageSuperpixels, targets: IntArray, sources: _Sources,
+                  pixels: _Pixels, config: Config, rng: np.random.Generator,
+                  ) -> tuple[NDArray[np.bool_], list[FloatArray], list[FloatArray], list[IntArray], int]:
+    """Steps 2–5 of the module docstring, iterated until an iteration fills nothing.
+
+    Returns (filled (S,), then per filled target in fill order its synthesized xy (k, 2), depths (k,)
+    and superpixel (k,), and the number of iterations run).
+    """
+    n = sp.count
+    has_depth = np.bincount(sources.sp, minlength=n) > 0
     filled = np.zeros(n, dtype=bool)
     synth_xy: list[FloatArray] = []
     synth_d: list[FloatArray] = []
     synth_sp: list[IntArray] = []
     iterations = 0
-    if targets.size and has_depth.any():
-        hist = lab_histograms(image, labels, config.histogram_bins, n)
-        adj = np.asarray(sp.adjacency, dtype=np.int64).reshape(-1, 2)
-        # +tiny: identical neighbours still count as connected (csgraph drops explicit zeros).
-        length = chi2_pairs(hist[adj[:, 0]], hist[adj[:, 1]]) + 1e-12
-        graph = coo_matrix((length, (adj[:, 0], adj[:, 1])), shape=(n, n)).tocsr()
-        limit = config.path_limit if config.path_limit > 0 else np.inf
-        path = dijkstra(graph, directed=False, indices=targets, limit=limit)  # (T, S)
-        similarity = chi2_matrix(hist[targets], hist)  # (T, S)
-        pending = np.ones(targets.size, dtype=bool)
-        last_choice = np.full((targets.size, config.sources), -1, dtype=np.int64)
-        for iterations in range(1, config.max_iterations + 1):  # noqa: B007 (reported in stats)
-            rows = np.flatnonzero(pending)
-            choice = _choose_sources(similarity[rows], path[rows], has_depth, config)
-            changed = (choice != last_choice[rows]).any(axis=1) & (choice >= 0).any(axis=1)
-            last_choice[rows] = choice
-            s_xy, s_d, s_off = sources.grouped(n)
-            new_xy: list[FloatArray] = []
-            new_d: list[FloatArray] = []
-            new_sp: list[IntArray] = []
-            for r, ch in zip(rows[changed], choice[changed], strict=True):
-                idx = np.concatenate([np.arange(s_off[c], s_off[c + 1]) for c in ch if c >= 0])
-                accepted, p = depth_histogram_test(s_d[idx], config.depth_bin_width, config.peak_min_fraction)
-                if not accepted:
-                    continue
-                t = targets[r]
-                px = random_pixels(pixels, pix_off, t, config.samples_per_target, rng)
-                x = np.stack([px % w, px // w], axis=1).astype(np.float64)
-                d = interpolate_inverse_depth(x, s_xy[idx], s_d[idx], p, config.min_pixel_distance)
-                new_xy.append(x)
-                new_d.append(d)
-                new_sp.append(np.full(px.size, t, dtype=np.int64))
-                pending[r] = False
-                filled[t] = True
-            if not new_d:
-                break
-            synth_xy.extend(new_xy)
-            synth_d.extend(new_d)
-            synth_sp.extend(new_sp)
-            sources = _Sources(np.concatenate([sources.xy, *new_xy]), np.concatenate([sources.depth, *new_d]),
-                               np.concatenate([sources.sp, *new_sp]))
-            has_depth[np.concatenate(new_sp)] = True
-            if not pending.any():
-                break
+    if not (targets.size and has_depth.any()):
+        return filled, synth_xy, synth_d, synth_sp, iterations
+    path, similarity = _target_distances(image, sp, targets, config)
+    pending = np.ones(targets.size, dtype=bool)
+    last_choice = np.full((targets.size, config.sources), -1, dtype=np.int64)
+    for iterations in range(1, config.max_iterations + 1):  # noqa: B007 (reported in stats)
+        rows = np.flatnonzero(pending)
+        choice = _choose_sources(similarity[rows], path[rows], has_depth, config)
+        changed = (choice != last_choice[rows]).any(axis=1) & (choice >= 0).any(axis=1)
+        last_choice[rows] = choice
+        new_xy, new_d, new_sp, accepted = _fill_round(rows[changed], choice[changed], targets, sources,
+                                                      pixels, n, config, rng)
+        pending[accepted] = False
+        filled[targets[accepted]] = True
+        if not new_d:
+            break
+        synth_xy.extend(new_xy)
+        synth_d.extend(new_d)
+        synth_sp.extend(new_sp)
+        sources = _Sources(np.concatenate([sources.xy, *new_xy]), np.concatenate([sources.depth, *new_d]),
+                           np.concatenate([sources.sp, *new_sp]))
+        has_depth[np.concatenate(new_sp)] = True
+        if not pending.any():
+            break
+    return filled, synth_xy, synth_d, synth_sp, iterations
 
-    # plane refinement (worker.surround_plane): only from reconstructed samples, after all iterations
+
+def _fill_round(rows: IntArray, choices: IntArray, targets: IntArray, sources: _Sources, pixels: _Pixels,
+                n: int, config: Config, rng: np.random.Generator,
+                ) -> tuple[list[FloatArray], list[FloatArray], list[IntArray], IntArray]:
+    """Test target rows `rows` against their chosen source superpixels (`choices`, −1 = none) as the
+    sources are at the start of the round; the accepted get samples with interpolated depth.
+
+    Returns the new samples' xy, depths and superpixel per accepted target, and the accepted rows.
+    """
+    s_xy, s_d, s_off = sources.grouped(n)
+    new_xy: list[FloatArray] = []
+    new_d: list[FloatArray] = []
+    new_sp: list[IntArray] = []
+    accepted: list[int] = []
+    for r, ch in zip(rows, choices, strict=True):
+        idx = np.concatenate([np.arange(s_off[c], s_off[c + 1]) for c in ch if c >= 0])
+        peaked, p = depth_histogram_test(s_d[idx], config.depth_bin_width, config.peak_min_fraction)
+        if not peaked:
+            continue
+        t = targets[r]
+        px = pixels.random(t, config.samples_per_target, rng)
+        x = pixels.xy(px)
+        d = interpolate_inverse_depth(x, s_xy[idx], s_d[idx], p, config.min_pixel_distance)
+        new_xy.append(x)
+        new_d.append(d)
+        new_sp.append(np.full(px.size, t, dtype=np.int64))
+        accepted.append(int(r))
+    return new_xy, new_d, new_sp, np.array(accepted, dtype=np.int64)
+
+
+def _plane_refined_depths(synth_xy: list[FloatArray], synth_sp: list[IntArray], synth_d: list[FloatArray],
+                          rec_xy: FloatArray, rec_d: FloatArray, rec_sp: IntArray, sp: ImageSuperpixels,
+                          pixels: _Pixels, config: Config) -> tuple[list[FloatArray], int]:
+    """`synth_d` with the depths of each filled target that reconstructed neighbours on one plane
+    surround taken from that plane (worker.surround_plane), and how many targets that was.
+
+    Only reconstructed samples (rec_*: xy, depth, superpixel) fit the planes, after all iterations: a
+    synthesized or refined depth never feeds another target's plane.
+    """
+    n = sp.count
+    depths = list(synth_d)
     n_plane = 0
-    if config.plane_tolerance > 0 and synth_d:
-        rec_xy, rec_d = xy_all[src_ok], np.asarray(samples.depth, dtype=np.float64)[src_ok]
-        order, rec_off = _csr(sample_sp[src_ok], n)
-        rec_xy, rec_d = rec_xy[order], rec_d[order]
-        neighbors = adjacency_lists(np.asarray(sp.adjacency, dtype=np.int64).reshape(-1, 2), n)
-        for k, (x, t_sp) in enumerate(zip(synth_xy, synth_sp, strict=True)):
-            t = int(t_sp[0])
-            members = pixels[pix_off[t]:pix_off[t + 1]]
-            center = np.array([np.mean(members % w), np.mean(members // w)], np.float64)
-            z = plane_depths(t, x, center, neighbors, rec_xy, rec_d, rec_off, config.plane_tolerance,
-                             config.plane_min_neighbors, config.plane_rings, config.plane_min_on_plane)
-            if z is not None:
-                synth_d[k] = z
-                n_plane += 1
+    order, rec_off = _csr(rec_sp, n)
+    rec_xy, rec_d = rec_xy[order], rec_d[order]
+    neighbors = adjacency_lists(np.asarray(sp.adjacency, dtype=np.int64).reshape(-1, 2), n)
+    w = pixels.width
+    for k, (x, t_sp) in enumerate(zip(synth_xy, synth_sp, strict=True)):
+        t = int(t_sp[0])
+        members = pixels.of(t)
+        center = np.array([np.mean(members % w), np.mean(members // w)], np.float64)
+        z = plane_depths(t, x, center, neighbors, rec_xy, rec_d, rec_off, config.plane_tolerance,
+                         config.plane_min_neighbors, config.plane_rings, config.plane_min_on_plane)
+        if z is not None:
+            depths[k] = z
+            n_plane += 1
+    return depths, n_plane
 
-    hole = target & ~filled
-    flags[filled] |= SP_FILLED
-    flags[hole] |= SP_HOLE
+
+def _samples_after_synthesis(samples: ImageSamples, xy_all: FloatArray, depth_all: FloatArray,
+                             sky_xy: FloatArray, sky_d: FloatArray, synth_xy: list[FloatArray],
+                             synth_d: list[FloatArray]) -> tuple[ImageSamples, int]:
+    """The image's samples, then the sky samples, then the synthesized ones; and how many of the
+    latter there are."""
     out_xy = np.concatenate([xy_all, sky_xy, *synth_xy])
-    out_d = np.concatenate([np.asarray(samples.depth, dtype=np.float64), sky_d, *synth_d])
+    out_d = np.concatenate([depth_all, sky_d, *synth_d])
     n_synth = out_d.size - len(samples.depth) - sky_d.size
     out = ImageSamples(
         xy=out_xy.astype(np.float32),
@@ -327,15 +421,24 @@ def synthesize_image(image: NDArray[np.uint8], sp: ImageSuperpixels, samples: Im
         point_id=np.concatenate([np.asarray(samples.point_id, dtype=np.int64),
                                  np.full(sky_d.size + n_synth, -1, np.int64)]),
     )
-    # Unusable: no sample at all after synthesis, and every hole (its depth is not trusted).
-    out_pix, out_ok = sample_pixels(out, (h, w))
-    with_sample = np.bincount(flat_labels[out_pix[out_ok]], minlength=n) > 0
-    flags[~with_sample | hole] |= SP_UNUSABLE
-    flags[area == 0] |= SP_UNUSABLE
+    return out, n_synth
 
-    n_targets = int(targets.size)
-    stats = {
-        "superpixels": float(n),
+
+def _unusable_superpixels(out: ImageSamples, flat_labels: IntArray, shape: tuple[int, int], area: IntArray,
+                          hole: NDArray[np.bool_], n: int) -> NDArray[np.bool_]:
+    """(S,) superpixels never to be drawn: no sample at all after synthesis, no pixel, or a hole (its
+    depth is not trusted)."""
+    out_pix, out_ok = sample_pixels(out, shape)
+    with_sample = np.bincount(flat_labels[out_pix[out_ok]], minlength=n) > 0
+    return ~with_sample | hole | (area == 0)
+
+
+def _synthesis_stats(flags: NDArray[np.uint8], n_targets: int, filled: NDArray[np.bool_],
+                     hole: NDArray[np.bool_], n_synth: int, n_plane: int, iterations: int,
+                     t0: float) -> dict[str, float]:
+    """The per-image numbers `_merge` totals (time_s: seconds since `t0`)."""
+    return {
+        "superpixels": float(len(flags)),
         "targets": float(n_targets),
         "filled": float(filled.sum()),
         "holes": float(hole.sum()),
@@ -347,7 +450,6 @@ def synthesize_image(image: NDArray[np.uint8], sp: ImageSuperpixels, samples: Im
         "filled_fraction": float(filled.sum() / n_targets) if n_targets else 1.0,
         "time_s": time.perf_counter() - t0,
     }
-    return ImageSynthesis(sp_flags=flags, samples=out, sky_mask=sky_mask), stats
 
 
 def _choose_sources(similarity: FloatArray, path: FloatArray, has_depth: NDArray[np.bool_],

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import pycolmap
 from numpy.typing import NDArray
 from scipy.spatial import Delaunay, QhullError, cKDTree
 
@@ -202,8 +203,6 @@ def poisson_mesh(
     points: NDArray[np.float64], normals: NDArray[np.float64], config: Config
 ) -> tuple[NDArray[np.float32], NDArray[np.int32]]:
     """Screened Poisson surface of oriented points via pycolmap; raises RuntimeError when it fails."""
-    import pycolmap
-
     with tempfile.TemporaryDirectory(prefix="ibr-poisson-") as tmp:
         src, dst = Path(tmp) / "points.ply", Path(tmp) / "mesh.ply"
         write_ply(src, points, normals)

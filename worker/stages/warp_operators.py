@@ -10,7 +10,7 @@ triangles): on fountain-P11 ~20k triangles and ~2.8 MB of operators per 768×512
 within the renderer's budget of ~100k triangles for 4 images, at 8 % more held-out error (p90) than
 7.5 px cells. See docs/dataset-format.md ("Warp operators") for the measurement and its command.
 
-Version 3 (render-quality helper): data_weight 4 → 16, max_samples 24 → 48 and depth-outlier rejection
+Version 3: data_weight 4 → 16, max_samples 24 → 48 and depth-outlier rejection
 (max_depth_deviation 0.1) — a superpixel's samples on the far side of a depth edge no longer shear its
 grid. fountain-P11 leave-one-out, views 3 and 7 (`ours`, operators refitted on the same samples):
 SSIM 0.8208 → 0.8294, PSNR 25.35 → 25.44 dB; operators ~5.8 MB per 768×512 image (was ~2.9).

@@ -7,10 +7,10 @@
 See docs/synthetic-scenes.md for the output layout, the world frame and the class ids.
 """
 
-from worker.synthetic.presets import PRESETS, load_preset
+from worker.synthetic.presets import PRESETS, load_preset, load_spec
 from worker.synthetic.scene import CLASS_NAMES
 from worker.synthetic.simulate import SceneOutput, ViewSet, render_scene
-from worker.synthetic.spec import SceneSpec, SpecError, load_spec
+from worker.synthetic.spec import SceneSpec, SpecError
 
 __all__ = [
     "CLASS_NAMES",

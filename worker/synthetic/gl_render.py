@@ -13,6 +13,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import cv2
+import moderngl
 import numpy as np
 from numpy.typing import NDArray
 
@@ -280,8 +281,6 @@ def downsample(view: RenderedView, factor: int) -> RenderedView:
 
 def create_context() -> Any:
     """A standalone moderngl context on EGL (works headless; Mesa llvmpipe without a GPU)."""
-    import moderngl
-
     try:
         return moderngl.create_context(standalone=True, backend="egl")  # type: ignore[arg-type]
     except Exception as e:  # moderngl raises plain Exception subclasses from the loader

@@ -11,7 +11,6 @@ from __future__ import annotations
 import dataclasses
 import json
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 
@@ -148,27 +147,3 @@ class SceneSpec:
         spec = dataclasses.replace(base or cls(), **values)
         spec.validate()
         return spec
-
-
-def load_spec(spec_or_preset: str | Path) -> tuple[SceneSpec, str | None]:
-    """A preset name or a JSON spec file → (spec, preset name or None).
-
-    A JSON file holds field overrides; an optional "preset" key names the base (default: defaults).
-    """
-    from worker.synthetic.presets import PRESETS, load_preset
-
-    text = str(spec_or_preset)
-    if text in PRESETS:
-        return load_preset(text), text
-    path = Path(text)
-    if not path.is_file():
-        raise SpecError(f"{text!r} is neither a preset ({', '.join(sorted(PRESETS))}) nor a JSON spec file")
-    try:
-        doc = json.loads(path.read_text(encoding="utf-8"))
-    except json.JSONDecodeError as e:
-        raise SpecError(f"{path}: not valid JSON ({e})") from e
-    if not isinstance(doc, dict):
-        raise SpecError(f"{path}: a spec file must hold a JSON object of spec fields")
-    base_name = doc.pop("preset", None)
-    base = load_preset(base_name) if base_name is not None else None
-    return SceneSpec.from_dict(doc, base=base), base_name

@@ -14,8 +14,8 @@ from fastapi.responses import FileResponse, StreamingResponse
 from proto.rest import Dataset, Job, RenderCreate
 from server.api.deps import DatasetId, StorageDep, TasksDep, TokenDep
 from server.api.routes.jobs import job_view
-from server.storage import NotFoundError, Storage
-from worker.jobs import new_job_record
+from server.jobs.records import new_job_record
+from server.render_requests import RenderPathError, check_render_request
 
 log = logging.getLogger(__name__)
 
@@ -39,13 +39,6 @@ def dataset_view(meta: dict[str, Any]) -> Dataset:
     )
 
 
-def _meta(storage: Storage, did: str) -> dict[str, Any]:
-    try:
-        return storage.get_dataset(did)
-    except NotFoundError as e:
-        raise HTTPException(404, detail=str(e)) from e
-
-
 _404: dict[int | str, dict[str, Any]] = {404: {"description": "no such dataset"}}
 
 
@@ -57,16 +50,13 @@ def list_datasets(storage: StorageDep, _: TokenDep) -> list[Dataset]:
 
 @router.get("/{dataset_id}", operation_id="get_dataset", response_model=Dataset, responses=_404)
 def get_dataset(dataset_id: DatasetId, storage: StorageDep, _: TokenDep) -> Dataset:
-    return dataset_view(_meta(storage, dataset_id))
+    return dataset_view(storage.get_dataset(dataset_id))
 
 
 @router.delete("/{dataset_id}", operation_id="delete_dataset", status_code=204, responses=_404)
 def delete_dataset(dataset_id: DatasetId, storage: StorageDep, _: TokenDep) -> Response:
     """Delete the dataset (open sessions keep their loaded copy until they close)."""
-    try:
-        storage.delete_dataset(dataset_id)
-    except NotFoundError as e:
-        raise HTTPException(404, detail=str(e)) from e
+    storage.delete_dataset(dataset_id)
     return Response(status_code=204)
 
 
@@ -124,7 +114,7 @@ def zip_stream(root: Path) -> Iterator[bytes]:
 )
 def get_dataset_package(dataset_id: DatasetId, storage: StorageDep, _: TokenDep) -> StreamingResponse:
     """Download the dataset as a zip (streamed; `ibr inspect` reads the unpacked folder)."""
-    _meta(storage, dataset_id)
+    storage.get_dataset(dataset_id)  # 404 when there is no such dataset
     root = storage.dataset_dir(dataset_id)
     return StreamingResponse(
         zip_stream(root),
@@ -142,7 +132,7 @@ def get_dataset_package(dataset_id: DatasetId, storage: StorageDep, _: TokenDep)
     },
 )
 def get_dataset_thumbnail(dataset_id: DatasetId, storage: StorageDep, _: TokenDep) -> FileResponse:
-    _meta(storage, dataset_id)
+    storage.get_dataset(dataset_id)  # 404 when there is no such dataset
     path = storage.dataset_dir(dataset_id) / THUMBNAIL_NAME
     if not path.is_file():
         raise HTTPException(404, detail=f"dataset {dataset_id} has no thumbnail")
@@ -160,14 +150,13 @@ def create_render(
     dataset_id: DatasetId, body: RenderCreate, storage: StorageDep, tasks: TasksDep, _: TokenDep
 ) -> Job:
     """Render a camera path to MP4 as a job; when it succeeds, GET /v1/jobs/{id}/video."""
-    _meta(storage, dataset_id)
-    from server.render_jobs import RenderPathError, validate_render_request
-
+    storage.get_dataset(dataset_id)  # 404 when there is no such dataset
+    options = body.model_dump(exclude_none=True)
     try:
-        options = validate_render_request(body.model_dump(exclude_none=True))
+        check_render_request(options)
     except RenderPathError as e:
         raise HTTPException(422, detail=str(e)) from e
-    rec = new_job_record("render", dataset_id=dataset_id, options=options)
+    rec = new_job_record("render", options=options, dataset_id=dataset_id)
     storage.create_job(rec)
     tasks.enqueue_job(rec["id"])
     return job_view(storage, rec)

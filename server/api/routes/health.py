@@ -10,7 +10,7 @@ from fastapi.responses import JSONResponse
 
 from proto.rest import Health, Ready
 from server.api.deps import SettingsDep, StorageDep, TokenDep
-from worker.queue import queue_description
+from server.jobs.queue import queue_description
 
 router = APIRouter(tags=["health"])
 

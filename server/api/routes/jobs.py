@@ -6,15 +6,15 @@ import asyncio
 import json
 import logging
 from collections.abc import AsyncIterator
-from typing import Any
 
 from fastapi import APIRouter, HTTPException, Request, status
 from fastapi.responses import FileResponse, StreamingResponse
 
 from proto.rest import Job, JobCreate
 from server.api.deps import JobId, StorageDep, TasksDep, TokenDep
+from server.jobs.records import JobRecord, is_terminal, new_job_record
+from server.jobs.runner import build_config, log_tail
 from server.storage import NotFoundError, Storage
-from worker.jobs import TERMINAL, build_config, log_tail, new_job_record
 
 log = logging.getLogger(__name__)
 
@@ -24,7 +24,7 @@ EVENT_POLL_S = 0.25
 EVENT_KEEPALIVE_S = 15.0
 
 
-def job_view(storage: Storage, rec: dict[str, Any]) -> Job:
+def job_view(storage: Storage, rec: JobRecord) -> Job:
     """The public form of a job record (log tail read live from the build log)."""
     fields = {k: rec.get(k) for k in Job.model_fields if k != "log_tail"}
     fields["timings"] = {
@@ -32,14 +32,10 @@ def job_view(storage: Storage, rec: dict[str, Any]) -> Job:
     }
     fields["attempts"] = int(rec.get("attempts") or 0)
     fields["log_tail"] = log_tail(storage, rec)
+    if rec.get("kind") == "render" and rec.get("state") == "succeeded":
+        # the URL is the API's business: the job runner records what it rendered, not where to get it
+        fields["result"] = {**(rec.get("result") or {}), "video": f"/v1/jobs/{rec['id']}/video"}
     return Job.model_validate(fields)
-
-
-def _get(storage: Storage, job_id: str) -> dict[str, Any]:
-    try:
-        return storage.get_job(job_id)
-    except NotFoundError as e:
-        raise HTTPException(404, detail=str(e)) from e
 
 
 @router.post(
@@ -51,15 +47,12 @@ def _get(storage: Storage, job_id: str) -> dict[str, Any]:
 )
 def create_job(body: JobCreate, storage: StorageDep, tasks: TasksDep, _: TokenDep) -> Job:
     """Queue a build of the photoset; follow it with GET /v1/jobs/{id} or /events."""
-    try:
-        storage.get_photoset(body.photoset_id)
-    except NotFoundError as e:
-        raise HTTPException(404, detail=str(e)) from e
+    storage.get_photoset(body.photoset_id)  # 404 when there is no such photoset
     try:
         build_config(body.options)  # refuse bad --set assignments now, not in the worker
     except (ValueError, TypeError) as e:
         raise HTTPException(422, detail=f"options.set: {e}") from e
-    rec = new_job_record("build", photoset_id=body.photoset_id, options=body.options.model_dump())
+    rec = new_job_record("build", options=body.options.model_dump(), photoset_id=body.photoset_id)
     storage.create_job(rec)
     tasks.enqueue_job(rec["id"])
     log.info("job %s queued (photoset %s)", rec["id"], body.photoset_id)
@@ -77,7 +70,7 @@ def list_jobs(storage: StorageDep, _: TokenDep) -> list[Job]:
 )
 def get_job(job_id: JobId, storage: StorageDep, _: TokenDep) -> Job:
     """State (queued|running|succeeded|failed), stage, progress 0–1, timings, log tail, error."""
-    return job_view(storage, _get(storage, job_id))
+    return job_view(storage, storage.get_job(job_id))
 
 
 @router.get(
@@ -94,7 +87,7 @@ def get_job(job_id: JobId, storage: StorageDep, _: TokenDep) -> Job:
 )
 async def job_events(job_id: JobId, request: Request, storage: StorageDep, _: TokenDep) -> StreamingResponse:
     """Server-sent events of the job's progress until it succeeds or fails."""
-    _get(storage, job_id)
+    storage.get_job(job_id)  # 404 before the stream starts when there is no such job
 
     async def stream() -> AsyncIterator[str]:
         last = None
@@ -112,7 +105,7 @@ async def job_events(job_id: JobId, request: Request, storage: StorageDep, _: To
                 continue
             view = job_view(storage, rec)
             key = (view.state, view.stage, view.progress, view.attempts, view.error)
-            if rec["state"] in TERMINAL:
+            if is_terminal(rec):
                 yield f"event: end\ndata: {view.model_dump_json()}\n\n"
                 return
             if key != last:
@@ -143,7 +136,7 @@ async def job_events(job_id: JobId, request: Request, storage: StorageDep, _: To
 )
 def get_job_video(job_id: JobId, storage: StorageDep, _: TokenDep) -> FileResponse:
     """The MP4 of a succeeded render job (POST /v1/datasets/{id}/renders)."""
-    rec = _get(storage, job_id)
+    rec = storage.get_job(job_id)
     if rec.get("kind") != "render":
         raise HTTPException(404, detail=f"job {job_id} is a {rec.get('kind')} job: it has no video")
     if rec["state"] != "succeeded":

@@ -118,10 +118,7 @@ def list_photosets(storage: StorageDep, _: TokenDep) -> list[Photoset]:
     responses={404: {"description": "no such photoset"}},
 )
 def get_photoset(photoset_id: PhotosetId, storage: StorageDep, _: TokenDep) -> Photoset:
-    try:
-        return Photoset.model_validate(storage.get_photoset(photoset_id))
-    except NotFoundError as e:
-        raise HTTPException(404, detail=str(e)) from e
+    return Photoset.model_validate(storage.get_photoset(photoset_id))
 
 
 @router.delete(
@@ -132,8 +129,5 @@ def get_photoset(photoset_id: PhotosetId, storage: StorageDep, _: TokenDep) -> P
 )
 def delete_photoset(photoset_id: PhotosetId, storage: StorageDep, _: TokenDep) -> Response:
     """Delete the photos (datasets built from them stay)."""
-    try:
-        storage.delete_photoset(photoset_id)
-    except NotFoundError as e:
-        raise HTTPException(404, detail=str(e)) from e
+    storage.delete_photoset(photoset_id)
     return Response(status_code=204)

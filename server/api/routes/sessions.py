@@ -13,6 +13,8 @@ from starlette.websockets import WebSocketDisconnect, WebSocketState
 
 from proto.messages import SUBPROTOCOL, TOKEN_SUBPROTOCOL_PREFIX, CloseCode
 from server.core.config import Settings
+from server.sessions.protocol import Session
+from server.sessions.service import RenderService
 from server.storage import Storage
 
 log = logging.getLogger(__name__)
@@ -94,9 +96,6 @@ async def render_session(ws: WebSocket, dataset_id: str) -> None:
         return
     counts[spec.token] = counts.get(spec.token, 0) + 1
     try:
-        from server.sessions.protocol import Session
-        from server.sessions.service import RenderService
-
         if app.state.render_service is None:
             app.state.render_service = RenderService(settings, storage)
         await Session(transport, app.state.render_service, dataset_id, settings).run()

@@ -159,6 +159,25 @@ def test_huge_viewport_in_hello_is_refused_until_a_valid_hello(setup: tuple[Test
         assert isinstance(parse_server_message(ws.receive_text()), SceneInfo)
 
 
+@pytest.mark.parametrize(
+    ("hello", "code", "says"),
+    [
+        (Hello(width=64, height=48, intrinsics=(-1.0, 50.0, 32.0, 24.0)), "invalid_viewport", "focal"),
+        (Hello(width=64, height=48, mode="nope"), "unknown_mode", "'nope'"),
+    ],
+)
+def test_an_unusable_hello_gets_the_code_of_its_problem(
+    setup: tuple[TestClient, str], hello: Hello, code: str, says: str
+) -> None:
+    client, did = setup
+    with client.websocket_connect(_url(did), subprotocols=[SUBPROTOCOL]) as ws:
+        ws.send_text(hello.model_dump_json())
+        err = _next_error(ws)
+        assert err.code == code and says in err.message
+        ws.send_text(Hello(width=64, height=48).model_dump_json())
+        assert isinstance(parse_server_message(ws.receive_text()), SceneInfo)
+
+
 def _close_code(
     client: TestClient, url: str, subprotocols: list[str], first: str | None = None
 ) -> tuple[int, str]:

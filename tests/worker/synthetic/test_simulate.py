@@ -10,9 +10,9 @@ import cv2
 import numpy as np
 import pytest
 
+from cli.synth import main as synth_main
 from proto.cameras import Camera, load_cameras_json
 from worker.synthetic import SceneOutput, SceneSpec, SpecError, load_preset, load_spec, render_scene
-from worker.synthetic.cli import main as synth_main
 from worker.synthetic.scene import CLASS_CAR, CLASS_FACADE, CLASS_GROUND, CLASS_NONE, CLASS_POLE, CLASS_TREE
 
 pytest_plugins = ["synthetic_fixtures"]

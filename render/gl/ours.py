@@ -1,0 +1,156 @@
+"""The moderngl backend of the 3-pass renderer (standalone EGL; Mesa llvmpipe on CPU-only machines).
+
+The modes "ours" and "ours-nosynth" for backend "gl" (listed in render.modes). Camera selection and
+the CPU warp (ṽ = W·q, one sparse product per image) are shared with the reference backend; the GPU
+draws the warped grids (pass 1), blends (pass 2) and fills holes (pass 3, only when the blend's
+samples query reports uncovered pixels). At most 4 cameras per frame (the blend shader's layer count).
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any, cast
+
+import moderngl
+import numpy as np
+
+from proto.cameras import Camera
+from render.gl.passes import FrameTargets
+from render.gl.resources import GLResources
+from render.types import Frame, RendererState, RenderRequest, empty_frame
+from render.warp_geometry import WarpedImage, image_geometry, warp_image
+
+MAX_LAYERS = 4
+
+
+def render_ours_gl(state: RendererState, request: RenderRequest, drop_synthesized: bool = False) -> Frame:
+    """The 3-pass renderer on the GPU. Needs the GL lock (the engine holds it)."""
+    gl = state.gl
+    ctx: moderngl.Context = gl.ctx
+    cfg = state.config
+    cam = request.camera
+    W, H = cam.width, cam.height
+    t_sel = time.perf_counter()
+    cams = state.select_cameras(cam, request.exclude)[:MAX_LAYERS]
+    timings = {"select": (time.perf_counter() - t_sel) * 1e3}
+    targets = gl.targets(W, H)
+    near = cfg.near_fraction * state.scene_depth
+
+    t0 = time.perf_counter()
+    warped, warp_cpu = _warp_pass(state, cam, cams, targets, near, drop_synthesized)
+    if not any(w.n_triangles for w in warped):
+        timings["warp_cpu"] = warp_cpu * 1e3
+        return empty_frame(request, "gl", cams, timings)
+    if cfg.gl_pass_timings:
+        ctx.finish()
+    t1 = time.perf_counter()
+    timings["warp_cpu"] = warp_cpu * 1e3
+
+    M = cam.R.T @ np.linalg.inv(cam.K)
+    centers = [state.package.images[i].camera.center - cam.center for i in cams]
+    covered = gl.blend_pass.run(
+        targets, len(cams), M, centers, cfg.blend_epsilon, cfg.unreliable_factor, cfg.farther_factor
+    )
+    t2 = time.perf_counter()  # (reading the samples query waited for the blend)
+    hole_fraction = 1.0 - covered / float(W * H)
+    holes_ran = covered < W * H
+    if holes_ran:
+        gl.poisson_pass.run(targets, cfg.poisson_iterations, cfg.poisson_coarse_iterations)
+        if cfg.gl_pass_timings:
+            ctx.finish()
+    t3 = time.perf_counter()
+    raw = targets.final_fbo.read(components=3, alignment=1)
+    rgb = np.frombuffer(raw, np.uint8).reshape(H, W, 3)
+    t4 = time.perf_counter()
+    timings.update(
+        raster=(t1 - t0) * 1e3 - timings["warp_cpu"],
+        blend=(t2 - t1) * 1e3,
+        holes=(t3 - t2) * 1e3,
+        read=(t4 - t3) * 1e3,
+    )
+    timings["warp"] = timings["warp_cpu"] + timings["raster"]
+    stats: dict[str, Any] = {
+        "timings_ms": timings,
+        "hole_fraction": float(hole_fraction),
+        "holes_ran": bool(holes_ran),
+        "cameras_used": cams,
+        "mode": request.mode,
+        "backend": "gl",
+        "n_triangles": int(sum(w.n_triangles for w in warped)),
+    }
+    return Frame(rgb=rgb, stats=stats)
+
+
+def _warp_pass(
+    state: RendererState,
+    cam: Camera,
+    cams: list[int],
+    targets: FrameTargets,
+    near: float,
+    drop_synthesized: bool,
+) -> tuple[list[WarpedImage], float]:
+    """Pass 1: warp (CPU) and draw (GPU) input image `cams[k]` into camera layer k; returns the warps
+    and the CPU warp time, seconds."""
+    gl = state.gl
+    cfg = state.config
+    prog = _use_warp_program(gl.ctx, gl.programs.warp, cam, near, cfg.matte_depth_push)
+    # the CPU warp of camera k+1 overlaps the rasterisation of camera k (llvmpipe rasterises a layer
+    # in its worker threads once the next framebuffer is bound)
+    warped: list[WarpedImage] = []
+    warp_cpu = 0.0
+    for k, i in enumerate(cams):
+        tw = time.perf_counter()
+        w = warp_image(image_geometry(state, i), cam, near, cfg.max_vertex_coord, drop_synthesized)
+        warp_cpu += time.perf_counter() - tw
+        warped.append(w)
+        layer = targets.layers[k]
+        layer.fbo.use()
+        layer.fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
+        if w.n_triangles == 0:
+            continue
+        _draw_warped_image(gl, prog, i, w)
+    return warped, warp_cpu
+
+
+def _use_warp_program(
+    ctx: moderngl.Context, prog: moderngl.Program, cam: Camera, near: float, push: float
+) -> moderngl.Program:
+    """Set the warp program's per-frame uniforms and the depth-tested, unblended state it draws with."""
+    _uniform(prog, "out_size").value = (float(cam.width), float(cam.height))
+    _uniform(prog, "near").value = near
+    _uniform(prog, "push").value = push
+    _uniform(prog, "photo").value = 0
+    _uniform(prog, "matte").value = 1
+    ctx.enable(moderngl.DEPTH_TEST)
+    ctx.disable(moderngl.BLEND | moderngl.CULL_FACE)
+    ctx.depth_func = "<"
+    return prog
+
+
+def _uniform(prog: moderngl.Program, name: str) -> moderngl.Uniform:
+    """The uniform `name` of `prog` (KeyError if the compiler dropped it: the warp shaders use them all)."""
+    return cast(moderngl.Uniform, prog[name])
+
+
+def _draw_warped_image(gl: GLResources, prog: moderngl.Program, index: int, w: WarpedImage) -> None:
+    """Upload input image `index`'s warped vertices and draw its grids into the bound layer."""
+    tex = gl.image_textures(index)
+    buf = gl.image_buffers(index)
+    data = np.empty((buf.n_vertices, 3), np.float32)
+    data[:, 0:2] = w.positions
+    data[:, 2] = w.vertex_depth
+    buf.dynamic.write(data.tobytes())
+    tex.photo.use(0)
+    tex.matte.use(1)
+    _uniform(prog, "src_size").value = (float(tex.size[0]), float(tex.size[1]))
+    buf.vao.render(moderngl.TRIANGLES)
+
+
+def render_ours_gl_mode(state: RendererState, request: RenderRequest) -> Frame:
+    """Mode "ours", GL backend."""
+    return render_ours_gl(state, request, drop_synthesized=False)
+
+
+def render_ours_nosynth_gl(state: RendererState, request: RenderRequest) -> Frame:
+    """Mode "ours-nosynth" (every synthesized-depth superpixel left out), GL backend."""
+    return render_ours_gl(state, request, drop_synthesized=True)
