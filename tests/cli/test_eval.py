@@ -56,3 +56,12 @@ def test_strict_on_a_package_needs_the_photos(package_dir, capsys):
 def test_missing_dataset_is_a_clear_error(tmp_path, capsys):
     assert main([str(tmp_path / "nope")]) == 2
     assert "no such folder" in capsys.readouterr().err
+
+
+def test_an_unknown_mode_is_refused_with_the_known_ones(package_dir, tmp_path, capsys):
+    """Not scored as a black frame (PSNR ≈ 6): refused before anything renders, nothing written."""
+    report = tmp_path / "r.json"
+    assert main([str(package_dir), "--modes", "global,ours", "--json", str(report)]) == 2
+    err = capsys.readouterr().err
+    assert "unknown mode 'global'" in err and "'ours'" in err and "'videomesh'" in err
+    assert not report.exists()

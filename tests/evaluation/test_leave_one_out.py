@@ -9,10 +9,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-from planar_scene import camera_at, render_truth  # noqa: E402
-from planar_scene import make_package as make_facade  # noqa: E402
+from planar_scene import camera_at, render_truth
+from planar_scene import make_package as make_facade
 
-from evaluation.leave_one_out import (  # noqa: E402
+from evaluation.leave_one_out import (
     EvalOptions,
     evaluate_package,
     gt_to_package_transform,
@@ -21,8 +21,9 @@ from evaluation.leave_one_out import (  # noqa: E402
     time_modes,
     transform_camera,
 )
-from proto.cameras import Camera  # noqa: E402
-from render.engine import create_renderer  # noqa: E402
+from proto.cameras import Camera
+from render.engine import create_renderer
+from render.modes import UnknownModeError
 from tests.render.synthetic_scene import BG_HALF, BG_Z, FG_HALF, FG_Z
 from tests.render.synthetic_scene import make_package as make_two_planes
 
@@ -155,3 +156,8 @@ def test_alignment_of_collinear_cameras_recovers_the_roll_about_the_path():
     assert s == pytest.approx(0.5)
     np.testing.assert_allclose(R_est, R, atol=1e-9)
     np.testing.assert_allclose(t, [0.0, 3.0, 1.0], atol=1e-9)
+
+
+def test_evaluate_package_refuses_an_unknown_mode(two_planes):
+    with pytest.raises(UnknownModeError, match="unknown mode 'global'.*known"):
+        evaluate_package(two_planes, EvalOptions(modes=("ours", "global"), timing_views=0, views=(1,)))
