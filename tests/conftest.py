@@ -10,6 +10,8 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import pytest  # noqa: E402
 
+from cli.build import main as build_main  # noqa: E402
+
 REPO_ROOT = Path(__file__).resolve().parents[1]
 SHARED_DATASETS = (REPO_ROOT / ".." / "shared" / "datasets").resolve()
 
@@ -20,3 +22,17 @@ def shared_dataset(name: str) -> Path:
     if not (path / "images").is_dir():
         pytest.skip(f"real dataset {name} not found at {path} (expected ../shared/datasets beside the repo)")
     return path
+
+
+@pytest.fixture(scope="session")
+def fountain_package(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """fountain-P11's 11 photos alone (no cameras) through the whole `ibr build` — SfM, MVS, depth
+    synthesis, warp operators, package — once per test session (about 40 s on 2 cores). Tests must not
+    write into it. IBR_TEST_FOUNTAIN_PACKAGE names a prebuilt package to use instead."""
+    prebuilt = os.environ.get("IBR_TEST_FOUNTAIN_PACKAGE")
+    if prebuilt:
+        return Path(prebuilt)
+    photos = shared_dataset("fountain-P11") / "images"
+    out = tmp_path_factory.mktemp("fountain") / "package"
+    assert build_main([str(photos), str(out)]) == 0
+    return out

@@ -118,7 +118,10 @@ def test_frame_is_length_prefixed_json_then_jpeg() -> None:
 
 @given(st.binary(max_size=64))
 def test_decode_frame_rejects_garbage_without_crashing(data: bytes) -> None:
+    """Random bytes are either refused with ValueError or decode to a header whose length fits."""
     try:
-        decode_frame(data)
+        header, body = decode_frame(data)
     except ValueError:
-        pass
+        return
+    (n,) = struct.unpack_from("<I", data)
+    assert isinstance(header, FrameHeader) and len(body) == len(data) - 4 - n

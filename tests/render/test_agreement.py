@@ -2,11 +2,15 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import synthetic_scene as ss
 
-from render.engine import RenderRequest
+from proto.cameras import Camera, matrix_to_quat
+from proto.package import read_package
+from render.engine import RenderRequest, create_renderer
 
 TOLERANCE = 3  # /255
 MIN_FRACTION = 0.99
@@ -52,20 +56,10 @@ def test_backends_agree_at_other_sizes_and_with_leave_one_out(reference_renderer
 
 
 @pytest.mark.slow
-def test_backends_agree_on_the_fountain_package():
-    """On a real package (built by `ibr build ../shared/datasets/fountain-P11/images /tmp/fountain-build`;
-    another path with IBR_TEST_FOUNTAIN_PACKAGE), between and at the photos, leave-one-out included."""
-    import os
-    from pathlib import Path
-
-    from proto.cameras import Camera, matrix_to_quat
-    from proto.package import read_package
-    from render.engine import create_renderer
-
-    path = Path(os.environ.get("IBR_TEST_FOUNTAIN_PACKAGE", "/tmp/fountain-build"))
-    if not (path / "manifest.json").exists():
-        pytest.skip(f"no fountain-P11 package at {path} (build it with `ibr build ... {path}`)")
-    package = read_package(path)
+def test_backends_agree_on_the_fountain_package(fountain_package: Path):
+    """On the real package built from fountain-P11's photos (tests/conftest.py), between and at the
+    photos, leave-one-out included."""
+    package = read_package(fountain_package)
     ref = create_renderer(package, backend="reference")
     gl = create_renderer(package, backend="gl")
     try:

@@ -9,8 +9,6 @@ caught by the engine's safety net).
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import pytest
 import synthetic_scene as ss
@@ -76,16 +74,10 @@ def hostile_camera(rng: np.random.Generator, kind: int) -> tuple[Camera, bool]:
 def test_ten_thousand_random_poses_give_finite_frames_or_invalid_pose_errors():
     # a smaller capture of the same scene (3 photos of 80×60): the poses are under test, not the scene size
     package = ss.make_package(xs=(-0.3, 0.0, 0.3), width=80, height=60)
-    backend = "gl"
-    try:
-        renderer = create_renderer(package, backend=backend)
-    except Exception:  # pragma: no cover - no EGL on this machine: the numpy path, fewer poses
-        backend = "reference"
-        renderer = create_renderer(package, backend=backend)
+    renderer = create_renderer(package, backend="gl")  # no EGL is a failure, not a quieter test
     rng = np.random.default_rng(12345)
     counts = {"frames": 0, "refused": 0, "with_holes": 0, "empty": 0}
-    t0 = time.perf_counter()
-    n = N_POSES if backend == "gl" else N_POSES // 10
+    n = N_POSES
     for i in range(n):
         kind = i % 7
         cam, valid = hostile_camera(rng, kind)
@@ -103,9 +95,7 @@ def test_ten_thousand_random_poses_give_finite_frames_or_invalid_pose_errors():
         counts["frames"] += 1
         counts["with_holes"] += frame.stats["holes_ran"]
         counts["empty"] += frame.stats["hole_fraction"] == 1.0
-    elapsed = time.perf_counter() - t0
     assert counts["refused"] == pytest.approx(n * 2 / 7, rel=0.05)
     # the families exercise both the drawing path and the empty path
     assert counts["frames"] - counts["empty"] > n / 7 and counts["empty"] > n / 7
-    print(f"{n} poses on {backend}: {counts} in {elapsed:.1f} s")
     renderer.close()

@@ -95,11 +95,9 @@ def test_bad_files_are_rejected_by_name_and_the_rest_is_built(tmp_path: Path) ->
 
 
 @pytest.fixture(scope="module")
-def fountain_build(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
-    d = dataset("fountain-P11")
-    out = tmp_path_factory.mktemp("fountain") / "out"
-    assert main([str(d / "images"), str(out), "--until", "superpixels"]) == 0
-    return out, read_manifest(str(out / "manifest.json"))
+def fountain_build(fountain_package: Path) -> tuple[Path, dict]:
+    """The whole build of fountain-P11's photos (tests/conftest.py) and its manifest."""
+    return fountain_package, read_manifest(str(fountain_package / "manifest.json"))
 
 
 @pytest.mark.slow
@@ -126,10 +124,11 @@ def test_fountain_mvs_densifies_ten_times_and_all_stages_are_timed(fountain_buil
 
 
 @pytest.mark.slow
-def test_rerun_resumes_from_the_cache(fountain_build: tuple[Path, dict]) -> None:
-    out, first = fountain_build
-    d = dataset("fountain-P11")
-    assert main([str(d / "images"), str(out), "--until", "superpixels"]) == 0
+def test_rerun_resumes_from_the_cache(fountain_build: tuple[Path, dict], tmp_path: Path) -> None:
+    package, first = fountain_build
+    out = tmp_path / "again"
+    shutil.copytree(package, out)  # the shared package stays as it is
+    assert main([str(dataset("fountain-P11") / "images"), str(out)]) == 0
     again = read_manifest(str(out / "manifest.json"))
     assert sum(again["timings"].values()) < 0.2 * sum(first["timings"].values())
     assert [e["n_samples_mvs"] for e in again["images"]] == [e["n_samples_mvs"] for e in first["images"]]
