@@ -111,13 +111,13 @@ def render_path_video(
     path = camera_path_from_doc(path_doc, package, size=size, fps=fps)
     use_mode = mode or path.mode or "ours"
     try:
+        check_modes([use_mode], backend)  # before the renderer: building it takes seconds
+    except UnknownModeError as e:
+        raise CameraPathError(str(e)) from e
+    try:
         renderer = create_renderer(package, backend=backend)
     except (ImportError, RuntimeError, OSError) as e:
         raise CameraPathError(f"backend {backend!r} unavailable ({e}); try --backend reference") from e
-    try:
-        check_modes([use_mode], backend)
-    except UnknownModeError as e:
-        raise CameraPathError(str(e)) from e
     t0 = time.perf_counter()
     times = render_to(renderer, path, use_mode, Path(out), progress)
     return {
