@@ -8,15 +8,22 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import shared_dataset
 from PIL import Image
 
 from cli.build import main
 from proto.cameras import load_cameras_json, similarity_align
 from proto.manifest import STAGE_TIMING_KEYS, read_manifest
 
+DATASETS = Path(__file__).resolve().parents[2] / ".." / "shared" / "datasets"
 BAD = {"notes.jpg": "not a JPEG or PNG", "truncated.jpg": "truncated", "tiny.png": "too small",
        "bomb.png": "too large"}
+
+
+def dataset(name: str) -> Path:
+    d = DATASETS / name
+    if not (d / "images").is_dir():
+        pytest.skip(f"real datasets not found at {DATASETS.resolve()}")
+    return d
 
 
 def write_bad_files(folder: Path, a_jpeg: Path) -> None:
@@ -65,7 +72,7 @@ def test_missing_photo_folder_is_a_build_error(tmp_path: Path, capsys: pytest.Ca
 
 @pytest.mark.slow
 def test_bad_files_are_rejected_by_name_and_the_rest_is_built(tmp_path: Path) -> None:
-    d = shared_dataset("fountain-P11")
+    d = dataset("fountain-P11")
     photos = tmp_path / "photos"
     photos.mkdir()
     good = sorted((d / "images").iterdir())[3:8]
@@ -96,7 +103,7 @@ def fountain_build(fountain_package: Path) -> tuple[Path, dict]:
 @pytest.mark.slow
 def test_fountain_registers_every_photo_accurately(fountain_build: tuple[Path, dict]) -> None:
     _, m = fountain_build
-    gt = load_cameras_json(str(shared_dataset("fountain-P11") / "cameras.json"))
+    gt = load_cameras_json(str(dataset("fountain-P11") / "cameras.json"))
     assert m["calibration"]["mode"] == "sfm" and m["calibration"]["registered"] == 11
     assert m["calibration"]["reprojection_error_px"] < 1.0
     est = np.array([-np.array(e["R"]).T @ np.array(e["t"]) for e in m["images"]])
@@ -121,7 +128,7 @@ def test_rerun_resumes_from_the_cache(fountain_build: tuple[Path, dict], tmp_pat
     package, first = fountain_build
     out = tmp_path / "again"
     shutil.copytree(package, out)  # the shared package stays as it is
-    assert main([str(shared_dataset("fountain-P11") / "images"), str(out)]) == 0
+    assert main([str(dataset("fountain-P11") / "images"), str(out)]) == 0
     again = read_manifest(str(out / "manifest.json"))
     assert sum(again["timings"].values()) < 0.2 * sum(first["timings"].values())
     assert [e["n_samples_mvs"] for e in again["images"]] == [e["n_samples_mvs"] for e in first["images"]]
