@@ -67,7 +67,9 @@ def main(argv: list[str]) -> int:
     dev_token = None
     if not settings.tokens:
         dev_token = secrets.token_urlsafe(18)
-        settings = settings.model_copy(update={"tokens": [TokenSpec(token=dev_token, name="dev")]})
+        settings = settings.model_copy(
+            update={"tokens": [TokenSpec(token=dev_token, name="dev", owner="dev")]}
+        )
     tasks = make_tasks(settings)
     storage = Storage(settings.storage)
 
@@ -78,7 +80,8 @@ def main(argv: list[str]) -> int:
     reaper = tasks.reaper().start()
     try:
         if args.seed_scene is not None:
-            jid = seed_scene(storage, tasks, args.seed_scene)
+            # the seeded scene belongs to the first token's owner (the dev token in the demo)
+            jid = seed_scene(storage, tasks, args.seed_scene, settings.owner_of(settings.tokens[0]))
             print(f"seed scene {args.seed_scene}: build job {jid} (GET /v1/jobs/{jid})", flush=True)
         url = f"http://{args.host}:{args.port}"
         print(f"ibr serve: {url}  (storage {storage.root})", flush=True)

@@ -33,6 +33,7 @@ class Photoset(BaseModel):
     files: list[PhotoFile]
     total_bytes: int
     has_cameras: bool = Field(description="a cameras.json (known cameras) came with the photos")
+    owner: str | None = Field(default=None, description="the principal that uploaded it")
 
 
 class BuildOptions(BaseModel):
@@ -80,6 +81,7 @@ class Job(BaseModel):
         default=None, description="build: the dataset published; render: its source"
     )
     result: dict[str, Any] | None = Field(default=None, description="render: {video: URL, frames, fps}")
+    owner: str | None = Field(default=None, description="the principal that queued it")
 
 
 class Dataset(BaseModel):
@@ -94,6 +96,20 @@ class Dataset(BaseModel):
     timings: dict[str, float]
     thumbnail_url: str
     session_url: str = Field(description="websocket path of a render session")
+    owner: str | None = Field(default=None, description="the principal that built it")
+
+
+class Share(BaseModel):
+    """A read-only share link on one dataset (its secret is shown only when it is created)."""
+
+    id: str
+    dataset_id: str
+    created_ms: float
+
+
+class ShareCreated(Share):
+    secret: str = Field(description="works as a Bearer token or ?token= for reading this dataset only")
+    viewer_url: str = Field(description="the web client's URL that opens this dataset with the secret")
 
 
 class RenderCreate(BaseModel):

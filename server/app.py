@@ -11,7 +11,7 @@ from fastapi.middleware.cors import CORSMiddleware
 from fastapi.responses import JSONResponse
 from fastapi.staticfiles import StaticFiles
 
-from server.api.routes import datasets, health, jobs, photosets, sessions
+from server.api.routes import datasets, health, jobs, photosets, sessions, shares
 from server.core.config import Settings
 from server.jobs.tasks import Tasks, make_tasks
 from server.storage import NotFoundError, Storage
@@ -64,7 +64,7 @@ def create_app(settings: Settings | None = None, tasks: Tasks | None = None) -> 
             CORSMiddleware, allow_origins=settings.cors_origins, allow_methods=["*"], allow_headers=["*"]
         )
     app.add_exception_handler(NotFoundError, not_found)
-    for module in (health, photosets, jobs, datasets, sessions):
+    for module in (health, photosets, jobs, datasets, shares, sessions):
         app.include_router(module.router)
     web = settings.web_dir
     if web.is_dir() and any(web.iterdir()):

@@ -8,6 +8,7 @@ Layout::
     ROOT/jobs/<id>/                     the job's working folder (build cache, build.log, claims/)
     ROOT/datasets/<id>/                 published datasets: manifest.json + package files + dataset.json
     ROOT/renders/<job id>.mp4           rendered camera paths
+    ROOT/shares/<share id>.json         read-only share links on datasets (server.owners)
 
 Everything that readers may see appears atomically: an upload is written to ``photosets/.tmp-<id>``
 and renamed; a dataset is assembled in ``datasets/.tmp-<id>`` and renamed (``os.rename`` within one
@@ -46,7 +47,7 @@ class Storage:
 
     def __init__(self, root: Path) -> None:
         self.root = Path(root).resolve()
-        for sub in ("photosets", "jobs", "datasets", "renders"):
+        for sub in ("photosets", "jobs", "datasets", "renders", "shares"):
             (self.root / sub).mkdir(parents=True, exist_ok=True)
 
     # ------------------------------------------------------------------------------------ photosets
@@ -179,6 +180,35 @@ class Storage:
 
     def delete_dataset(self, did: str) -> None:
         _delete_dir(self.dataset_dir(did), f"dataset {did}")
+        for share in self.list_shares(did):
+            self.delete_share(share["id"])
+
+    # ------------------------------------------------------------------------------------ shares
+    def share_path(self, sid: str) -> Path:
+        return self.root / "shares" / f"{check_id(sid)}.json"
+
+    def write_share(self, record: dict[str, Any]) -> None:
+        write_json_atomic(record, str(self.share_path(record["id"])))
+
+    def get_share(self, sid: str) -> dict[str, Any]:
+        return _read_json(self.share_path(sid), f"share {sid}")
+
+    def list_shares(self, did: str) -> list[dict[str, Any]]:
+        """The share links on dataset `did`."""
+        out = []
+        for p in sorted((self.root / "shares").glob("*.json")):
+            if is_id(p.stem):
+                with contextlib.suppress(NotFoundError, ValueError):
+                    rec = _read_json(p, p.stem)
+                    if rec.get("dataset_id") == did:
+                        out.append(rec)
+        return out
+
+    def delete_share(self, sid: str) -> None:
+        try:
+            os.unlink(self.share_path(sid))
+        except FileNotFoundError as e:
+            raise NotFoundError(f"share {sid} not found") from e
 
     # ------------------------------------------------------------------------------------ renders
     def render_path(self, jid: str) -> Path:

@@ -193,7 +193,7 @@ class PhotosetWriter:
                 except (zipfile.BadZipFile, zipfile.LargeZipFile, EOFError, NotImplementedError) as e:
                     raise UploadError(415, f"{filename}: entry {info.filename!r} unreadable ({e})") from e
 
-    def publish(self, name: str | None) -> dict[str, Any]:
+    def publish(self, name: str | None, owner: str | None = None) -> dict[str, Any]:
         if not self.files:
             raise UploadError(422, "no photos in the upload (send JPEG/PNG files or one zip of them)")
         meta = {
@@ -203,6 +203,7 @@ class PhotosetWriter:
             "files": sorted(self.files, key=lambda f: f["name"]),
             "total_bytes": sum(f["bytes"] for f in self.files),
             "has_cameras": self.has_cameras,
+            "owner": owner,
         }
         return self.storage.publish_photoset(self.id, self.tmp, meta)
 

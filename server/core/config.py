@@ -6,6 +6,7 @@ Sizes are bytes, durations seconds unless the name says otherwise.
 
 from __future__ import annotations
 
+import hashlib
 import hmac
 import json
 from pathlib import Path
@@ -17,11 +18,21 @@ from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 from client import WEB_ROOT
 
 
+def default_owner(token: str) -> str:
+    """The owner of a token that names none: derived from the token, so each token is its own owner."""
+    return "token-" + hashlib.sha256(token.encode()).hexdigest()[:16]
+
+
 class TokenSpec(BaseModel):
     """One API token and its limits."""
 
     token: str = Field(min_length=8)
     name: str = "default"
+    owner: str | None = Field(default=None, min_length=1, max_length=100)
+    """The principal stamped on what this token creates; tokens naming the same owner share their data
+    (token rotation). Default: derived from the token itself, so every token is its own owner."""
+    admin: bool = False
+    """An admin token sees and deletes every owner's records."""
     max_upload_bytes: int | None = None
     """Overrides Settings.max_upload_bytes for this token."""
     max_sessions: int | None = None
@@ -111,8 +122,17 @@ class Settings(BaseSettings):
                 found = spec
         return found
 
-    def upload_limit(self, spec: TokenSpec) -> int:
-        return spec.max_upload_bytes if spec.max_upload_bytes is not None else self.max_upload_bytes
+    def owner_of(self, spec: TokenSpec) -> str:
+        """The principal id of a token (see TokenSpec.owner)."""
+        return spec.owner if spec.owner is not None else default_owner(spec.token)
 
-    def session_limit(self, spec: TokenSpec) -> int:
-        return spec.max_sessions if spec.max_sessions is not None else self.max_sessions_per_token
+    def upload_limit(self, spec: TokenSpec | None) -> int:
+        """A token's upload limit (None: a share link, which gets the defaults)."""
+        if spec is not None and spec.max_upload_bytes is not None:
+            return spec.max_upload_bytes
+        return self.max_upload_bytes
+
+    def session_limit(self, spec: TokenSpec | None) -> int:
+        if spec is not None and spec.max_sessions is not None:
+            return spec.max_sessions
+        return self.max_sessions_per_token

@@ -61,6 +61,8 @@ class JobRecord(TypedDict):
     """build jobs only."""
     seed: NotRequired[str]
     """Jobs queued by `server.seed.seed_scene`: ``seed:<scene folder>``."""
+    owner: NotRequired[str]
+    """The principal that queued the job (server.owners); its dataset inherits it."""
 
 
 def new_job_record(
@@ -70,6 +72,7 @@ def new_job_record(
     photoset_id: str | None = None,
     dataset_id: str | None = None,
     seed: str | None = None,
+    owner: str | None = None,
 ) -> JobRecord:
     """A fresh queued job record (a build names its photoset, a render its dataset)."""
     t = now_ms()
@@ -96,6 +99,8 @@ def new_job_record(
         rec["photoset_id"] = photoset_id
     if seed is not None:
         rec["seed"] = seed
+    if owner is not None:
+        rec["owner"] = owner
     return rec
 
 

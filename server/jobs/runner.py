@@ -275,6 +275,7 @@ class JobRunner:
             "created_ms": now_ms(),
             "n_images": len(manifest.get("images", [])),
             "timings": manifest.get("timings", {}),
+            "owner": rec.get("owner"),
         }
         write_thumbnail(photoset / "photos", out_dir / "thumbnail.jpg")
         # Publish while we still own the lease, so a taken-over job cannot publish twice differently.

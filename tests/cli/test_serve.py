@@ -79,12 +79,12 @@ def test_seed_scene_queues_one_build_per_scene(tmp_path: Path) -> None:
     settings = Settings(storage=tmp_path / "st")
     tasks = make_tasks(settings)
     storage = Storage(settings.storage)
-    first = seed_scene(storage, tasks, scene)
-    again = seed_scene(storage, tasks, scene)
+    first = seed_scene(storage, tasks, scene, "dev")
+    again = seed_scene(storage, tasks, scene, "dev")
     assert first == again
     rec = storage.get_job(first)
     ps = storage.get_photoset(rec["photoset_id"])
     assert ps["has_cameras"] and len(ps["files"]) == 6 and rec["options"]["name"] == "tiny"
     assert len(storage.list_jobs()) == 1 and tasks.huey.pending_count() == 1
     storage.update_job(first, lambda r: r.update(state="failed"))
-    assert seed_scene(storage, tasks, scene) != first  # a failed seed build is retried on the next start
+    assert seed_scene(storage, tasks, scene, "dev") != first  # a failed seed build is retried on the next start

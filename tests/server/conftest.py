@@ -9,16 +9,20 @@ from typing import Any
 import pytest
 
 from proto.package import write_package
-from server.core.config import Settings
+from server.core.config import Settings, default_owner
 from server.ids import new_id, now_ms
 from server.storage import Storage
 from tests.render.synthetic_scene import make_package
 
 TOKEN = "test-token-0123456789"
+TOKEN_OWNER = default_owner(TOKEN)
 
 
-def publish_synthetic_dataset(storage: Storage, width: int = 160, height: int = 120) -> str:
-    """Write the render tests' synthetic package as a published dataset; returns its id."""
+def publish_synthetic_dataset(
+    storage: Storage, width: int = 160, height: int = 120, owner: str | None = TOKEN_OWNER
+) -> str:
+    """Write the render tests' synthetic package as a published dataset owned by `owner` (default: the
+    test token's); returns its id."""
     did = new_id()
     build = storage.root / "jobs" / did / "build"
     build.mkdir(parents=True)
@@ -36,6 +40,7 @@ def publish_synthetic_dataset(storage: Storage, width: int = 160, height: int = 
             "created_ms": now_ms(),
             "n_images": 5,
             "timings": {},
+            "owner": owner,
         },
     )
     return did

@@ -12,10 +12,12 @@ from fastapi import APIRouter, HTTPException, Response, status
 from fastapi.responses import FileResponse, StreamingResponse
 
 from proto.rest import Dataset, Job, RenderCreate
-from server.api.deps import DatasetId, StorageDep, TasksDep, TokenDep
+from server.api.deps import CallerDep, DatasetId, StorageDep, TasksDep, WriterDep
 from server.api.routes.jobs import job_view
 from server.jobs.records import new_job_record
+from server.owners import Principal, check_visible
 from server.render_requests import RenderPathError, check_render_request
+from server.storage import Storage
 
 log = logging.getLogger(__name__)
 
@@ -36,6 +38,7 @@ def dataset_view(meta: dict[str, Any]) -> Dataset:
         timings={k: float(v) for k, v in (meta.get("timings") or {}).items() if isinstance(v, (int, float))},
         thumbnail_url=f"/v1/datasets/{did}/thumbnail",
         session_url=f"/v1/datasets/{did}/session",
+        owner=meta.get("owner"),
     )
 
 
@@ -43,19 +46,28 @@ _404: dict[int | str, dict[str, Any]] = {404: {"description": "no such dataset"}
 
 
 @router.get("", operation_id="list_datasets", response_model=list[Dataset])
-def list_datasets(storage: StorageDep, _: TokenDep) -> list[Dataset]:
-    """Every published dataset, oldest first (datasets being published are never listed)."""
-    return [dataset_view(m) for m in storage.list_datasets()]
+def list_datasets(storage: StorageDep, caller: CallerDep) -> list[Dataset]:
+    """The caller's published datasets (every one for an admin; a share link's one), oldest first.
+    Datasets being published are never listed."""
+    return [dataset_view(m) for m in storage.list_datasets() if caller.can_see(m, m["id"])]
+
+
+def visible_dataset(storage: Storage, caller: Principal, dataset_id: str) -> dict[str, Any]:
+    """The dataset's record; NotFoundError (404) when it is missing or not visible to the caller."""
+    meta = storage.get_dataset(dataset_id)
+    check_visible(caller, meta, f"dataset {dataset_id}", dataset_id)
+    return meta
 
 
 @router.get("/{dataset_id}", operation_id="get_dataset", response_model=Dataset, responses=_404)
-def get_dataset(dataset_id: DatasetId, storage: StorageDep, _: TokenDep) -> Dataset:
-    return dataset_view(storage.get_dataset(dataset_id))
+def get_dataset(dataset_id: DatasetId, storage: StorageDep, caller: CallerDep) -> Dataset:
+    return dataset_view(visible_dataset(storage, caller, dataset_id))
 
 
 @router.delete("/{dataset_id}", operation_id="delete_dataset", status_code=204, responses=_404)
-def delete_dataset(dataset_id: DatasetId, storage: StorageDep, _: TokenDep) -> Response:
-    """Delete the dataset (open sessions keep their loaded copy until they close)."""
+def delete_dataset(dataset_id: DatasetId, storage: StorageDep, caller: WriterDep) -> Response:
+    """Delete the dataset and its share links (open sessions keep their loaded copy until they close)."""
+    visible_dataset(storage, caller, dataset_id)
     storage.delete_dataset(dataset_id)
     return Response(status_code=204)
 
@@ -112,9 +124,11 @@ def zip_stream(root: Path) -> Iterator[bytes]:
         **_404,
     },
 )
-def get_dataset_package(dataset_id: DatasetId, storage: StorageDep, _: TokenDep) -> StreamingResponse:
+def get_dataset_package(
+    dataset_id: DatasetId, storage: StorageDep, caller: CallerDep
+) -> StreamingResponse:
     """Download the dataset as a zip (streamed; `ibr inspect` reads the unpacked folder)."""
-    storage.get_dataset(dataset_id)  # 404 when there is no such dataset
+    visible_dataset(storage, caller, dataset_id)  # 404 when there is no such dataset
     root = storage.dataset_dir(dataset_id)
     return StreamingResponse(
         zip_stream(root),
@@ -131,8 +145,8 @@ def get_dataset_package(dataset_id: DatasetId, storage: StorageDep, _: TokenDep)
         **_404,
     },
 )
-def get_dataset_thumbnail(dataset_id: DatasetId, storage: StorageDep, _: TokenDep) -> FileResponse:
-    storage.get_dataset(dataset_id)  # 404 when there is no such dataset
+def get_dataset_thumbnail(dataset_id: DatasetId, storage: StorageDep, caller: CallerDep) -> FileResponse:
+    visible_dataset(storage, caller, dataset_id)  # 404 when there is no such dataset
     path = storage.dataset_dir(dataset_id) / THUMBNAIL_NAME
     if not path.is_file():
         raise HTTPException(404, detail=f"dataset {dataset_id} has no thumbnail")
@@ -147,16 +161,16 @@ def get_dataset_thumbnail(dataset_id: DatasetId, storage: StorageDep, _: TokenDe
     responses={**_404, 422: {"description": "invalid camera path"}},
 )
 def create_render(
-    dataset_id: DatasetId, body: RenderCreate, storage: StorageDep, tasks: TasksDep, _: TokenDep
+    dataset_id: DatasetId, body: RenderCreate, storage: StorageDep, tasks: TasksDep, caller: WriterDep
 ) -> Job:
     """Render a camera path to MP4 as a job; when it succeeds, GET /v1/jobs/{id}/video."""
-    storage.get_dataset(dataset_id)  # 404 when there is no such dataset
+    visible_dataset(storage, caller, dataset_id)  # 404 when there is no such dataset
     options = body.model_dump(exclude_none=True)
     try:
         check_render_request(options)
     except RenderPathError as e:
         raise HTTPException(422, detail=str(e)) from e
-    rec = new_job_record("render", options=options, dataset_id=dataset_id)
+    rec = new_job_record("render", options=options, dataset_id=dataset_id, owner=caller.id)
     storage.create_job(rec)
     tasks.enqueue_job(rec["id"])
     return job_view(storage, rec)

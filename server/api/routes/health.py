@@ -9,7 +9,7 @@ from fastapi import APIRouter, Request
 from fastapi.responses import JSONResponse
 
 from proto.rest import Health, Ready
-from server.api.deps import SettingsDep, StorageDep, TokenDep
+from server.api.deps import CallerDep, SettingsDep, StorageDep
 from server.jobs.queue import queue_description
 
 router = APIRouter(tags=["health"])
@@ -27,7 +27,7 @@ def healthz() -> Health:
     response_model=Ready,
     responses={503: {"model": Ready, "description": "a dependency is not ready"}},
 )
-def readyz(request: Request, settings: SettingsDep, storage: StorageDep, _: TokenDep) -> JSONResponse:
+def readyz(request: Request, settings: SettingsDep, storage: StorageDep, _: CallerDep) -> JSONResponse:
     """Storage root writable and the queue reachable."""
     checks: dict[str, str] = {}
     try:

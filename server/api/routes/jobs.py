@@ -11,9 +11,11 @@ from fastapi import APIRouter, HTTPException, Request, status
 from fastapi.responses import FileResponse, StreamingResponse
 
 from proto.rest import Job, JobCreate
-from server.api.deps import JobId, StorageDep, TasksDep, TokenDep
+from server.api.deps import CallerDep, JobId, StorageDep, TasksDep, WriterDep
+from server.api.routes.photosets import visible_photoset
 from server.jobs.records import JobRecord, is_terminal, new_job_record
 from server.jobs.runner import build_config, log_tail
+from server.owners import Principal, check_visible
 from server.storage import NotFoundError, Storage
 
 log = logging.getLogger(__name__)
@@ -45,14 +47,16 @@ def job_view(storage: Storage, rec: JobRecord) -> Job:
     response_model=Job,
     responses={404: {"description": "no such photoset"}, 422: {"description": "invalid options"}},
 )
-def create_job(body: JobCreate, storage: StorageDep, tasks: TasksDep, _: TokenDep) -> Job:
+def create_job(body: JobCreate, storage: StorageDep, tasks: TasksDep, caller: WriterDep) -> Job:
     """Queue a build of the photoset; follow it with GET /v1/jobs/{id} or /events."""
-    storage.get_photoset(body.photoset_id)  # 404 when there is no such photoset
+    visible_photoset(storage, caller, body.photoset_id)  # 404 when there is no such photoset
     try:
         build_config(body.options)  # refuse bad --set assignments now, not in the worker
     except (ValueError, TypeError) as e:
         raise HTTPException(422, detail=f"options.set: {e}") from e
-    rec = new_job_record("build", options=body.options.model_dump(), photoset_id=body.photoset_id)
+    rec = new_job_record(
+        "build", options=body.options.model_dump(), photoset_id=body.photoset_id, owner=caller.id
+    )
     storage.create_job(rec)
     tasks.enqueue_job(rec["id"])
     log.info("job %s queued (photoset %s)", rec["id"], body.photoset_id)
@@ -60,17 +64,25 @@ def create_job(body: JobCreate, storage: StorageDep, tasks: TasksDep, _: TokenDe
 
 
 @router.get("", operation_id="list_jobs", response_model=list[Job])
-def list_jobs(storage: StorageDep, _: TokenDep) -> list[Job]:
-    """Every job, oldest first."""
-    return [job_view(storage, r) for r in sorted(storage.list_jobs(), key=lambda r: r.get("created_ms", 0))]
+def list_jobs(storage: StorageDep, caller: CallerDep) -> list[Job]:
+    """The caller's jobs (every one for an admin), oldest first."""
+    mine = [r for r in storage.list_jobs() if caller.can_see(r)]
+    return [job_view(storage, r) for r in sorted(mine, key=lambda r: r.get("created_ms", 0))]
+
+
+def visible_job(storage: Storage, caller: Principal, job_id: str) -> JobRecord:
+    """The job's record; NotFoundError (404) when it is missing or not the caller's."""
+    rec = storage.get_job(job_id)
+    check_visible(caller, rec, f"job {job_id}")
+    return rec
 
 
 @router.get(
     "/{job_id}", operation_id="get_job", response_model=Job, responses={404: {"description": "no such job"}}
 )
-def get_job(job_id: JobId, storage: StorageDep, _: TokenDep) -> Job:
+def get_job(job_id: JobId, storage: StorageDep, caller: CallerDep) -> Job:
     """State (queued|running|succeeded|failed), stage, progress 0–1, timings, log tail, error."""
-    return job_view(storage, storage.get_job(job_id))
+    return job_view(storage, visible_job(storage, caller, job_id))
 
 
 @router.get(
@@ -85,9 +97,11 @@ def get_job(job_id: JobId, storage: StorageDep, _: TokenDep) -> Job:
         404: {"description": "no such job"},
     },
 )
-async def job_events(job_id: JobId, request: Request, storage: StorageDep, _: TokenDep) -> StreamingResponse:
+async def job_events(
+    job_id: JobId, request: Request, storage: StorageDep, caller: CallerDep
+) -> StreamingResponse:
     """Server-sent events of the job's progress until it succeeds or fails."""
-    storage.get_job(job_id)  # 404 before the stream starts when there is no such job
+    visible_job(storage, caller, job_id)  # 404 before the stream starts when there is no such job
 
     async def stream() -> AsyncIterator[str]:
         last = None
@@ -134,9 +148,9 @@ async def job_events(job_id: JobId, request: Request, storage: StorageDep, _: To
         409: {"description": "the job has not succeeded"},
     },
 )
-def get_job_video(job_id: JobId, storage: StorageDep, _: TokenDep) -> FileResponse:
+def get_job_video(job_id: JobId, storage: StorageDep, caller: CallerDep) -> FileResponse:
     """The MP4 of a succeeded render job (POST /v1/datasets/{id}/renders)."""
-    rec = storage.get_job(job_id)
+    rec = visible_job(storage, caller, job_id)
     if rec.get("kind") != "render":
         raise HTTPException(404, detail=f"job {job_id} is a {rec.get('kind')} job: it has no video")
     if rec["state"] != "succeeded":

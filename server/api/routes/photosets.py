@@ -10,8 +10,9 @@ from starlette.concurrency import run_in_threadpool
 from starlette.datastructures import UploadFile
 
 from proto.rest import Photoset
-from server.api.deps import PhotosetId, SettingsDep, StorageDep, TokenDep
-from server.storage import NotFoundError
+from server.api.deps import CallerDep, PhotosetId, SettingsDep, StorageDep, WriterDep
+from server.owners import Principal, check_visible
+from server.storage import NotFoundError, Storage
 from server.uploads import PhotosetWriter, UploadError, limited_receive
 
 log = logging.getLogger(__name__)
@@ -58,10 +59,10 @@ _ERRORS: dict[int | str, dict[str, Any]] = {
     responses=_ERRORS,
 )
 async def create_photoset(
-    request: Request, settings: SettingsDep, storage: StorageDep, token: TokenDep
+    request: Request, settings: SettingsDep, storage: StorageDep, caller: WriterDep
 ) -> Photoset:
     """Upload photos. The body is streamed to disk in chunks; on any refusal nothing is stored."""
-    limit = settings.upload_limit(token)
+    limit = settings.upload_limit(caller.spec)
     declared = request.headers.get("content-length")
     if declared is not None and declared.isdigit() and int(declared) > limit:
         raise HTTPException(413, detail=f"upload of {declared} bytes exceeds the limit of {limit} bytes")
@@ -84,7 +85,7 @@ async def create_photoset(
                 raise UploadError(422, "no 'files' parts in the multipart body")
             for part in parts:
                 await run_in_threadpool(writer.add_file, part.filename or "upload", part.file)
-            meta = writer.publish(name)
+            meta = writer.publish(name, owner=caller.id)
         finally:
             await form.close()
     except UploadError as e:
@@ -99,16 +100,25 @@ async def create_photoset(
 
 
 @router.get("", operation_id="list_photosets", response_model=list[Photoset])
-def list_photosets(storage: StorageDep, _: TokenDep) -> list[Photoset]:
-    """Every photoset, oldest first."""
+def list_photosets(storage: StorageDep, caller: CallerDep) -> list[Photoset]:
+    """The caller's photosets (every one for an admin), oldest first."""
     out = []
     for d in sorted((storage.root / "photosets").iterdir()):
         if d.is_dir() and not d.name.startswith("."):
             try:
-                out.append(Photoset.model_validate(storage.get_photoset(d.name)))
+                meta = storage.get_photoset(d.name)
             except (NotFoundError, ValueError):
                 continue
+            if caller.can_see(meta):
+                out.append(Photoset.model_validate(meta))
     return sorted(out, key=lambda p: p.created_ms)
+
+
+def visible_photoset(storage: Storage, caller: Principal, photoset_id: str) -> dict[str, Any]:
+    """The photoset's record; NotFoundError (404) when it is missing or not the caller's."""
+    meta = storage.get_photoset(photoset_id)
+    check_visible(caller, meta, f"photoset {photoset_id}")
+    return meta
 
 
 @router.get(
@@ -117,8 +127,8 @@ def list_photosets(storage: StorageDep, _: TokenDep) -> list[Photoset]:
     response_model=Photoset,
     responses={404: {"description": "no such photoset"}},
 )
-def get_photoset(photoset_id: PhotosetId, storage: StorageDep, _: TokenDep) -> Photoset:
-    return Photoset.model_validate(storage.get_photoset(photoset_id))
+def get_photoset(photoset_id: PhotosetId, storage: StorageDep, caller: CallerDep) -> Photoset:
+    return Photoset.model_validate(visible_photoset(storage, caller, photoset_id))
 
 
 @router.delete(
@@ -127,7 +137,8 @@ def get_photoset(photoset_id: PhotosetId, storage: StorageDep, _: TokenDep) -> P
     status_code=204,
     responses={404: {"description": "no such photoset"}},
 )
-def delete_photoset(photoset_id: PhotosetId, storage: StorageDep, _: TokenDep) -> Response:
+def delete_photoset(photoset_id: PhotosetId, storage: StorageDep, caller: WriterDep) -> Response:
     """Delete the photos (datasets built from them stay)."""
+    visible_photoset(storage, caller, photoset_id)
     storage.delete_photoset(photoset_id)
     return Response(status_code=204)

@@ -13,9 +13,10 @@ from starlette.websockets import WebSocketDisconnect, WebSocketState
 
 from proto.messages import SUBPROTOCOL, TOKEN_SUBPROTOCOL_PREFIX, CloseCode
 from server.core.config import Settings
+from server.owners import Principal, principal_for
 from server.sessions.protocol import Session
 from server.sessions.service import RenderService
-from server.storage import Storage
+from server.storage import NotFoundError, Storage
 
 log = logging.getLogger(__name__)
 
@@ -54,6 +55,15 @@ class StarletteTransport:
                 pass
 
 
+def _visible_dataset(storage: Storage, dataset_id: str, principal: Principal) -> bool:
+    """Whether the dataset exists and the caller may read it (the same answer for both: no leak)."""
+    try:
+        meta = storage.get_dataset(dataset_id)
+    except (NotFoundError, ValueError):
+        return False
+    return principal.can_see(meta, dataset_id)
+
+
 def _offered(ws: WebSocket) -> list[str]:
     header = ws.headers.get("sec-websocket-protocol", "")
     return [p.strip() for p in header.split(",") if p.strip()]
@@ -82,19 +92,20 @@ async def render_session(ws: WebSocket, dataset_id: str) -> None:
         )
         return
     await ws.accept(subprotocol=SUBPROTOCOL)
-    spec = settings.token(token_value)
-    if spec is None:
+    principal = principal_for(settings, storage, token_value)
+    if principal is None:
         await transport.close(CloseCode.UNAUTHORIZED, "missing or unknown token (use ?token=...)")
         return
-    if not storage.dataset_exists(dataset_id):
+    if not _visible_dataset(storage, dataset_id, principal):
         await transport.close(CloseCode.NOT_FOUND, f"no dataset {dataset_id!r}")
         return
     counts: dict[str, int] = app.state.session_counts
-    limit = settings.session_limit(spec)
-    if counts.get(spec.token, 0) >= limit:
+    key = principal.spec.token if principal.spec is not None else principal.id
+    limit = settings.session_limit(principal.spec)
+    if counts.get(key, 0) >= limit:
         await transport.close(CloseCode.TOO_MANY_SESSIONS, f"this token already has {limit} sessions open")
         return
-    counts[spec.token] = counts.get(spec.token, 0) + 1
+    counts[key] = counts.get(key, 0) + 1
     try:
         if app.state.render_service is None:
             app.state.render_service = RenderService(settings, storage)
@@ -103,4 +114,4 @@ async def render_session(ws: WebSocket, dataset_id: str) -> None:
         log.exception("session on dataset %s ended with an error", dataset_id)
         await transport.close(CloseCode.INTERNAL_ERROR, "internal error; see the server log")
     finally:
-        counts[spec.token] -= 1
+        counts[key] -= 1

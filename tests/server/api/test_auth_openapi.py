@@ -28,6 +28,9 @@ OPERATION_IDS = {
     ("get", "/v1/datasets/{dataset_id}/package"): "get_dataset_package",
     ("get", "/v1/datasets/{dataset_id}/thumbnail"): "get_dataset_thumbnail",
     ("post", "/v1/datasets/{dataset_id}/renders"): "create_render",
+    ("post", "/v1/datasets/{dataset_id}/shares"): "create_share",
+    ("get", "/v1/datasets/{dataset_id}/shares"): "list_shares",
+    ("delete", "/v1/datasets/{dataset_id}/shares/{share_id}"): "delete_share",
 }
 
 
@@ -49,6 +52,7 @@ def test_routes_refuse_requests_without_a_valid_token(client: TestClient, method
         path.replace("{photoset_id}", "0" * 16)
         .replace("{job_id}", "0" * 16)
         .replace("{dataset_id}", "0" * 16)
+        .replace("{share_id}", "0" * 16)
     )
     for headers in ({}, {"Authorization": "Bearer wrong-token-xyz"}, {"Authorization": "Basic abc"}):
         r = client.request(method.upper(), url, headers=headers)
