@@ -25,6 +25,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "eval": ("cli.eval", "leave-one-out evaluation of render modes"),
     "serve": ("cli.serve", "REST API + embedded queue consumer + render sessions"),
     "worker": ("cli.worker", "standalone queue consumer (Redis mode)"),
+    "gc": ("cli.gc", "remove interrupted uploads, old build caches and orphans from storage"),
 }
 
 

@@ -26,6 +26,7 @@ from server.core.config import Settings, TokenSpec
 from server.jobs.embedded_worker import EmbeddedWorker
 from server.jobs.tasks import make_tasks
 from server.log_redaction import RedactTokens
+from server.read_deadlines import header_deadline_protocol
 from server.seed import seed_scene
 from server.storage import Storage
 
@@ -102,6 +103,9 @@ def main(argv: list[str]) -> int:
             host=args.host,
             port=args.port,
             log_level=args.log_level,
+            # uvicorn has no deadline on request headers: this protocol class adds one (and closes
+            # connections whose unread body goes on arriving after the response)
+            http=header_deadline_protocol(settings.header_timeout_s, settings.body_timeout_s),
             ws="websockets-sansio",
             log_config=log_config,
         )

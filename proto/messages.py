@@ -7,7 +7,8 @@ Transport
   subprotocol ``ibr-v1`` (`SUBPROTOCOL`). A client that offers only other ``ibr-v*`` versions is
   answered with close code 1002 (`CloseCode.PROTOCOL_MISMATCH`) and a reason naming both versions.
 - Authentication: query parameter ``?token=…`` or a second subprotocol ``ibr-token.<token>``
-  (browsers cannot set headers on websockets). Refusals close with a 4000-range code (`CloseCode`).
+  (browsers cannot set headers on websockets). Refusals close with a 4000-range code (`CloseCode`),
+  except a full server: 1013 ("try again later", `CloseCode.SERVER_BUSY`).
 - Client → server: JSON text messages, one object each, tagged by ``type``
   (`Hello`, `Pose`, `SetViewport`, `SetMode`, `StatsRequest`).
 - Server → client: JSON text messages tagged by ``type`` (`SceneInfo`, `Error`, `Stats`), and every
@@ -33,8 +34,10 @@ the Unix epoch; durations in milliseconds.
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
+import re
 import struct
 from enum import IntEnum
 from typing import Annotated, Any, Literal, TypeAlias, get_args
@@ -50,6 +53,10 @@ TOKEN_SUBPROTOCOL_PREFIX = "ibr-token."
 FRAME_HEADER_LENGTH = struct.Struct("<I")
 """The fixed prefix of a binary frame: uint32 little-endian byte length of the JSON header."""
 MAX_FRAME_HEADER_BYTES = 64 * 1024
+MAX_JSON_DEPTH = 32
+"""Deepest nesting of arrays and objects accepted in a JSON document from a client (a session message,
+an uploaded ``cameras.json``); real ones nest at most 5. Checked by `json_depth` before parsing: Python's
+json parser recurses once per level, so a 60 KB ``[[[[…`` would exhaust its recursion limit."""
 
 RenderMode = str
 """A render mode name, one of `SceneInfo.modes` ("ours", "ours-nosynth", "ulr", "videomesh", "nearest")."""
@@ -62,17 +69,21 @@ class CloseCode(IntEnum):
     PROTOCOL_MISMATCH = 1002
     """Subprotocol / `Hello.protocol_version` is not ``ibr-v1``."""
     INTERNAL_ERROR = 1011
+    SERVER_BUSY = 1013
+    """RFC 6455 "try again later": the server already has its maximum of open sessions (all tokens
+    together, ``IBR_MAX_SESSIONS``); retrying later can succeed."""
     UNAUTHORIZED = 4001
     """No token, or an unknown one."""
     NOT_FOUND = 4004
     """No dataset with that id."""
     HELLO_EXPECTED = 4005
     """The first valid message must be `Hello` (too many invalid ones before it)."""
+    IDLE = 4008
+    """The client sent no message for ``IBR_SESSION_IDLE_TIMEOUT_S`` (default 300 s)."""
     TOO_MANY_SESSIONS = 4029
     """This token already has its maximum number of concurrent sessions."""
     UNAVAILABLE = 4503
     """The dataset cannot be loaded (corrupt package, renderer failure); the reason says why."""
-
 
 
 class _Message(BaseModel):
@@ -299,14 +310,42 @@ class MessageError(ValueError):
         self.code: ErrorCode = code
 
 
+_JSON_ESCAPE = re.compile(r"\\.", re.DOTALL)
+_JSON_STRING = re.compile(r'"[^"]*"')
+_JSON_NOT_BRACKET = re.compile(r"[^][{}]+")
+_JSON_STEP = {"[": 1, "{": 1, "]": -1, "}": -1}
+
+
+def json_depth(text: str) -> int:
+    """How deeply arrays and objects nest in the JSON `text` (0 for a scalar, 1 for ``[1, 2]``), in linear
+    time and without parsing: brackets inside strings do not count.
+
+    Escapes are dropped first (``\\"`` cannot end a string), then strings, then the running sum of the
+    brackets left gives the depth. Exact for valid JSON; for invalid JSON it may overestimate, never
+    underestimate, the nesting that a parser reaches before it finds the error.
+    """
+    bare = _JSON_STRING.sub("", _JSON_ESCAPE.sub("", text))
+    steps = map(_JSON_STEP.__getitem__, _JSON_NOT_BRACKET.sub("", bare))
+    return max(itertools.accumulate(steps), default=0)
+
+
 def _reject_constant(name: str) -> float:
     raise MessageError("invalid_message", f"{name} is not a number JSON allows")
 
 
 def parse_client_message(text: str | bytes) -> AnyClientMessage:
     """Decode one client JSON message; raises `MessageError` ("invalid_json", "unknown_type",
-    "invalid_message") with a message naming the problem."""
+    "invalid_message") with a message naming the problem. A message nested deeper than
+    `MAX_JSON_DEPTH` is "invalid_message", refused before it is parsed."""
     try:
+        if isinstance(text, bytes):
+            text = text.decode(json.detect_encoding(text))
+        depth = json_depth(text)
+        if depth > MAX_JSON_DEPTH:
+            raise MessageError(
+                "invalid_message",
+                f"message nested {depth} levels deep; at most {MAX_JSON_DEPTH} levels of arrays/objects",
+            )
         doc = json.loads(text, parse_constant=_reject_constant)
     except MessageError:
         raise

@@ -10,7 +10,7 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field
 
 ID_PATTERN = r"^[0-9a-f]{16}$"
-JobState = Literal["queued", "running", "succeeded", "failed"]
+JobState = Literal["queued", "running", "succeeded", "failed", "cancelled"]
 """A job's state: queued → running → succeeded | failed (a running job can go back to queued)."""
 JobKind = Literal["build", "render"]
 """build: photoset → packaged dataset; render: dataset + camera path → MP4."""

@@ -4,6 +4,7 @@ camera-path render jobs; the path format is proto.camera_path."""
 
 from __future__ import annotations
 
+import ctypes
 import logging
 import os
 import time
@@ -21,21 +22,33 @@ from proto.cameras import Camera
 from proto.package import read_package
 from render.engine import Frame, Renderer, RenderRequest, create_renderer
 from render.modes import UnknownModeError, check_modes
+from render.tiles import MAX_TILE_PIXELS, needs_tiling, render_tiled
 
 log = logging.getLogger(__name__)
 
 
 def render_frames(
-    renderer: Renderer, cameras: list[Camera], mode: str, progress: Callable[[float], None] | None = None
+    renderer: Renderer,
+    cameras: list[Camera],
+    mode: str,
+    progress: Callable[[float], None] | None = None,
+    max_tile_pixels: int = MAX_TILE_PIXELS,
 ) -> Iterator[Frame]:
-    """Render each camera in order (frames with stats["error"] are logged, not raised)."""
+    """Render each camera in order (frames with stats["error"] are logged, not raised). A camera of more
+    than `max_tile_pixels` pixels is rendered in tiles (render.tiles), so a large frame never needs the
+    renderer's full-size buffers; one frame is alive at a time."""
     for i, cam in enumerate(cameras):
-        frame = renderer.render(RenderRequest(camera=cam, mode=mode))
+        request = RenderRequest(camera=cam, mode=mode)
+        if needs_tiling(cam, max_tile_pixels):
+            frame = render_tiled(renderer, request, max_tile_pixels)
+        else:
+            frame = renderer.render(request)
         if "error" in frame.stats:
             log.warning("frame %d: %s", i, frame.stats["error"])
         if progress is not None:
             progress((i + 1) / len(cameras))
         yield frame
+        del frame  # not held while the next one renders
 
 
 def write_png_frames(frames: Iterator[Frame], out_dir: Path) -> list[float]:
@@ -45,6 +58,7 @@ def write_png_frames(frames: Iterator[Frame], out_dir: Path) -> list[float]:
     for i, frame in enumerate(frames):
         cv2.imwrite(str(out_dir / f"{i:04d}.png"), cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2BGR))
         times.append(float(frame.stats.get("timings_ms", {}).get("total", float("nan"))))
+        del frame  # not held while the next one renders
     return times
 
 
@@ -68,6 +82,7 @@ def write_mp4(frames: Iterator[Frame], out_file: Path, fps: float, crf: int = 18
             for packet in stream.encode(vf):
                 container.mux(packet)
             times.append(float(frame.stats.get("timings_ms", {}).get("total", float("nan"))))
+            del frame, rgb, vf  # not held while the next one renders
         for packet in stream.encode():
             container.mux(packet)
     except BaseException:
@@ -119,7 +134,12 @@ def render_path_video(
     except (ImportError, RuntimeError, OSError) as e:
         raise CameraPathError(f"backend {backend!r} unavailable ({e}); try --backend reference") from e
     t0 = time.perf_counter()
-    times = render_to(renderer, path, use_mode, Path(out), progress)
+    try:
+        times = render_to(renderer, path, use_mode, Path(out), progress)
+    finally:
+        renderer.close()  # the GL targets and textures go now, not when the job's process ends
+        del renderer
+        _return_freed_memory()
     return {
         "frames": len(times),
         "fps": path.fps,
@@ -130,3 +150,17 @@ def render_path_video(
         "frame_ms_median": float(np.nanmedian(times)) if times else None,
         "seconds": time.perf_counter() - t0,
     }
+
+
+def _return_freed_memory() -> None:
+    """Hand the heap pages freed by a render back to the OS (glibc only; elsewhere nothing).
+
+    A large frame's numpy temporaries and llvmpipe's targets are freed into glibc's arenas, which keep
+    many of them. Measured (docs/renderer.md, "Large frames"): after a 4096² GL render RSS was 334,
+    321, 392 MB over three renders in one process without `malloc_trim(0)` and 292 MB each time with
+    it; after a 2560×1080 reference render 214–232 MB without, 115 MB (the RSS before it) with."""
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+    except OSError:  # not glibc (musl, macOS): nothing to trim
+        return
+    libc.malloc_trim(0)

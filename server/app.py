@@ -14,6 +14,7 @@ from fastapi.staticfiles import StaticFiles
 from server.api.routes import datasets, health, jobs, photosets, sessions, shares
 from server.core.config import Settings
 from server.jobs.tasks import Tasks, make_tasks
+from server.read_deadlines import BodyDeadlineMiddleware
 from server.storage import NotFoundError, Storage
 
 log = logging.getLogger(__name__)
@@ -59,6 +60,13 @@ def create_app(settings: Settings | None = None, tasks: Tasks | None = None) -> 
     app.state.tasks = tasks
     app.state.render_service = None  # created by the first render session (server.api.routes.sessions)
     app.state.session_counts = {}
+    # inside CORS (added after it is outermost), so that a browser can read the 408
+    app.add_middleware(
+        BodyDeadlineMiddleware,
+        timeout_s=settings.body_timeout_s,
+        min_rate_bytes_s=settings.body_min_rate_bytes_s,
+        idle_timeout_s=settings.body_idle_timeout_s,
+    )
     if settings.cors_origins:
         app.add_middleware(
             CORSMiddleware, allow_origins=settings.cors_origins, allow_methods=["*"], allow_headers=["*"]

@@ -120,6 +120,21 @@ class Storage:
                 write_json_atomic(rec, str(self.job_path(jid)))
             return rec
 
+    def remove_job_outputs(self, jid: str) -> None:
+        """Remove what a job wrote (its working folder: build cache, claims, log; its video and any
+        partial one). A published dataset stays: it holds its own links to the package files."""
+        with contextlib.suppress(NotFoundError):
+            _delete_dir(self.job_dir(jid), f"job {jid}")
+        for path in (self.render_path(jid), self.partial_render_path(jid)):
+            path.unlink(missing_ok=True)
+
+    def delete_job(self, jid: str) -> None:
+        """Remove a finished job: its outputs, then its record and lock file."""
+        self.get_job(jid)  # NotFoundError when there is none
+        self.remove_job_outputs(jid)
+        self.job_path(jid).unlink(missing_ok=True)
+        (self.root / "jobs" / f"{check_id(jid)}.lock").unlink(missing_ok=True)
+
     # ------------------------------------------------------------------------------------ datasets
     def dataset_dir(self, did: str) -> Path:
         return self.root / "datasets" / check_id(did)
@@ -213,6 +228,11 @@ class Storage:
     # ------------------------------------------------------------------------------------ renders
     def render_path(self, jid: str) -> Path:
         return self.root / "renders" / f"{check_id(jid)}.mp4"
+
+    def partial_render_path(self, jid: str) -> Path:
+        """Where render.video.write_mp4 writes `render_path(jid)` until it is complete."""
+        final = self.render_path(jid)
+        return final.with_name(f".{final.stem}.partial{final.suffix}")
 
 
 def _read_json(path: Path, what: str) -> dict[str, Any]:

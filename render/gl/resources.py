@@ -161,3 +161,17 @@ class GLResources:
             self._textures.clear()
             self._buffers.clear()
             self._targets.clear()
+            _unbind_released_targets(self.ctx)
+
+
+def _unbind_released_targets(ctx: moderngl.Context) -> None:
+    """Bind and clear a 1×1 framebuffer so that the driver drops its references to the last-bound
+    (now released) targets: llvmpipe (Mesa 22.3) keeps the bound framebuffer's surfaces, and
+    moderngl the bound Framebuffer object, alive until another one is bound."""
+    color = ctx.renderbuffer((1, 1))
+    fbo = ctx.framebuffer([color])
+    fbo.use()
+    fbo.clear()
+    ctx.finish()
+    fbo.release()
+    color.release()

@@ -10,7 +10,7 @@ import hashlib
 import hmac
 import json
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, Field, field_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
@@ -62,6 +62,14 @@ class Settings(BaseSettings):
     """Largest accepted upload (all files of one request), bytes."""
     max_upload_files: int = 500
     max_zip_entries: int = 2000
+    max_zip_ratio: float = 200.0
+    """Largest uncompressed:compressed ratio of one zip entry over 1 MiB, checked before extracting.
+    Photos barely compress (JPEG/PNG are compressed already, ~1:1); a ratio like 1000:1 is a zip bomb
+    (1.5 MB inflating to 1.5 GB) that would otherwise be written out in full under the size limit."""
+    max_image_pixels: int = 40_000_000
+    """Largest photo accepted at upload, width × height from its header (no pixels decoded). The
+    build's ingest rejects photos over ``ingest.max_megapixels`` (40) anyway, and decoding one costs
+    about 3 bytes a pixel at once (120 MB at 40 Mpx): refusing them here says so before a build runs."""
 
     # jobs
     job_lease_s: float = 30.0
@@ -76,13 +84,42 @@ class Settings(BaseSettings):
     """Lease of one per-image part claimed by a worker."""
     embedded_workers: int = 1
     """`ibr serve`: consumer threads of the embedded worker (0: none, e.g. with Redis workers)."""
+    render_workers: int = 1
+    """Consumer threads for render jobs, a queue of their own so that a long render never holds up a
+    build (`ibr worker` and the embedded worker run both queues)."""
+    max_render_pixel_frames: int = 1920 * 1080 * 3600
+    """Largest render request: width × height summed over its frames (default: 2 min of 1080p at
+    30 fps); larger requests are refused at submission (413)."""
+    max_owner_render_pixel_frames: int = 4 * 1920 * 1080 * 3600
+    """Pixel-frames one owner may have queued or running at once; beyond it a request is refused
+    (429) until earlier renders finish."""
+    gc_interval_s: float = 3600.0
+    """How often each process's reaper runs the storage collection (server.retention; 0: never, run
+    `ibr gc` instead)."""
+    staging_max_age_s: float = 3600.0
+    """An upload or publish folder (``.tmp-*``) older than this was interrupted by a crash: removed."""
+    cache_retention_s: float = 24 * 3600.0
+    """A finished job's build cache is kept this long (then removed; its log and record stay)."""
+    max_owner_bytes: int | None = None
+    """Per-owner storage quota (photosets + datasets, bytes); None: unlimited. An upload that would
+    pass it is refused (413)."""
+    job_isolation: Literal["process", "thread"] = "process"
+    """"process": each job runs in a child of its worker (cancel stops it at once; its memory is
+    returned when it ends). "thread": in the worker thread (debugging; cancel waits for the next
+    progress report)."""
 
     # render sessions
     render_backend: str = "gl"
     """"gl" (moderngl/EGL) or "reference" (numpy)."""
     package_cache_bytes: int = 2 * 1024**3
     """Memory budget of loaded packages (LRU)."""
+    max_sessions: int = Field(default=32, ge=0)
+    """Server-wide cap on open render sessions (all tokens together); one more is closed with
+    `CloseCode.SERVER_BUSY` (1013). Checked before the per-token limit. Frames of every session share
+    one render thread, so each session beyond what it sustains slows all the others."""
     max_sessions_per_token: int = 8
+    session_idle_timeout_s: float = Field(default=300.0, gt=0)
+    """A session whose client sends no message for this long is closed with `CloseCode.IDLE` (4008)."""
     max_width: int = 1920
     max_height: int = 1080
     moving_quality: int = 60
@@ -92,6 +129,20 @@ class Settings(BaseSettings):
     rest_delay_ms: float = 150.0
     """No new pose for this long → the pose rests → full-quality frame."""
     stats_interval_s: float = 1.0
+
+    # timeouts (server.read_deadlines): slow clients must not hold connections and staging folders
+    header_timeout_s: float = Field(default=10.0, gt=0)
+    """A connection whose request headers are not complete this long after it opened (or after the
+    first byte of its next request) is closed (408 when it had sent part of a request)."""
+    body_timeout_s: float = Field(default=60.0, gt=0)
+    """A request body must be complete this long after its headers, plus one second per
+    `body_min_rate_bytes_s` bytes received; else 408 and the connection is closed. Also how long a
+    body may go on arriving after the server has answered without reading it."""
+    body_min_rate_bytes_s: float = Field(default=16 * 1024, ge=0)
+    """Each this many bytes received extend the body deadline by one second (0: a fixed deadline), so
+    an upload at this rate or faster is never cut however large; 16 KiB/s is a 128 kbit/s uplink."""
+    body_idle_timeout_s: float = Field(default=30.0, gt=0)
+    """A request body that stalls (no bytes) this long is cut: 408."""
 
     @field_validator("tokens", mode="before")
     @classmethod

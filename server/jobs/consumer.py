@@ -1,4 +1,4 @@
-"""A queue consumer: executes the build and render tasks of one huey queue (`ibr worker`)."""
+"""A queue consumer: executes the tasks of the build queue and of the render queue (`ibr worker`)."""
 
 from __future__ import annotations
 
@@ -39,10 +39,15 @@ def run_consumer(settings: Settings, threads: int = 1, parent_pid: int | None = 
         queue_description(settings),
         Path(settings.storage).resolve(),
     )
-    consumer = tasks.huey.create_consumer(
-        workers=max(1, threads), worker_type="thread", periodic=False, initial_delay=0.05, max_delay=0.5
-    )
+    options = {"worker_type": "thread", "periodic": False, "initial_delay": 0.05, "max_delay": 0.5}
+    renders = None
+    if tasks.render_huey is not None and tasks.render_huey is not tasks.huey:
+        renders = tasks.render_huey.create_consumer(workers=max(1, settings.render_workers), **options)
+        renders.start()  # its own threads; the build consumer below owns the signal handlers
+    consumer = tasks.huey.create_consumer(workers=max(1, threads), **options)
     try:
         consumer.run()
     finally:
+        if renders is not None:
+            renders.stop()
         reaper.stop()

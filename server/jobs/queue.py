@@ -17,16 +17,22 @@ from server.core.config import Settings
 log = logging.getLogger(__name__)
 
 
-def make_huey(settings: Settings) -> Huey:
-    """A huey instance for `settings` (results are not stored: job state lives in the job records)."""
+RENDER_SUFFIX = "-render"
+"""Render jobs go to the queue ``<queue_name>-render``, consumed by threads of their own."""
+
+
+def make_huey(settings: Settings, suffix: str = "") -> Huey:
+    """A huey instance for `settings` (results are not stored: job state lives in the job records);
+    `suffix` names a second queue on the same backend (RENDER_SUFFIX)."""
     url = settings.queue_url
+    name = settings.queue_name + suffix
     if url:
         if not url.startswith(("redis://", "rediss://", "unix://")):
             raise ValueError(f"IBR_QUEUE_URL must be a redis:// URL, got {url!r}")
-        return RedisHuey(settings.queue_name, url=url, results=False)
+        return RedisHuey(name, url=url, results=False)
     root = Path(settings.storage).resolve()
     root.mkdir(parents=True, exist_ok=True)
-    return SqliteHuey(settings.queue_name, filename=str(root / "queue.db"), results=False)
+    return SqliteHuey(name, filename=str(root / "queue.db"), results=False)
 
 
 def queue_description(settings: Settings) -> str:

@@ -7,7 +7,9 @@ as they are, and unknown keys survive a rewrite. The states and kinds are the wi
 and the transitions below are the only code that writes one.
 
 States: ``queued`` → ``running`` → ``succeeded`` | ``failed``; a running job whose worker died or hit a
-transient error goes back to ``queued``. A running job holds a `Lease` its worker renews.
+transient error goes back to ``queued``. A running job holds a `Lease` its worker renews. A cancel
+(`request_cancel`) ends a queued job at once (``cancelled``); a running one is marked
+``cancel_requested_ms`` and its worker stops it and marks it ``cancelled``.
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ from typing import Any, NotRequired, TypedDict
 from proto.rest import JobKind, JobState
 from server.ids import new_id, now_ms
 
-TERMINAL_STATES: frozenset[JobState] = frozenset({"succeeded", "failed"})
+TERMINAL_STATES: frozenset[JobState] = frozenset({"succeeded", "failed", "cancelled"})
 """States a job never leaves."""
 LOG_TAIL_LINES = 40
 """Lines of its own log a record keeps (and of build.log the API shows)."""
@@ -61,6 +63,10 @@ class JobRecord(TypedDict):
     """build jobs only."""
     seed: NotRequired[str]
     """Jobs queued by `server.seed.seed_scene`: ``seed:<scene folder>``."""
+    cost_pixel_frames: NotRequired[int]
+    """render jobs: width × height summed over the frames (the render budgets, server.render_requests)."""
+    cancel_requested_ms: NotRequired[float]
+    """Set on a running job by DELETE /v1/jobs/{id}: its worker stops it (server.jobs.isolation)."""
     owner: NotRequired[str]
     """The principal that queued the job (server.owners); its dataset inherits it."""
 
@@ -105,7 +111,7 @@ def new_job_record(
 
 
 def is_terminal(rec: JobRecord) -> bool:
-    """Whether the job has finished (succeeded or failed)."""
+    """Whether the job has finished (succeeded, failed or cancelled)."""
     return rec.get("state") in TERMINAL_STATES
 
 
@@ -169,6 +175,25 @@ def mark_failed(rec: JobRecord, message: str) -> None:
     """Finish the job as failed with `message` (kept in its log too)."""
     rec.update({"state": "failed", "error": message, "lease": None, "finished_ms": now_ms()})
     append_log(rec, f"failed: {message}")
+
+
+def mark_cancelled(rec: JobRecord) -> None:
+    """Finish the job as cancelled (on request)."""
+    rec.update({"state": "cancelled", "error": "cancelled on request", "lease": None})
+    rec["finished_ms"] = now_ms()
+    append_log(rec, "cancelled on request")
+
+
+def request_cancel(rec: JobRecord) -> None:
+    """A cancel request: a queued job ends now; a running one is flagged for its worker to stop."""
+    if rec.get("state") == "queued":
+        mark_cancelled(rec)
+    elif is_running(rec):
+        rec["cancel_requested_ms"] = rec.get("cancel_requested_ms") or now_ms()
+
+
+def cancel_requested(rec: JobRecord) -> bool:
+    return rec.get("cancel_requested_ms") is not None
 
 
 def mark_requeued(rec: JobRecord, error: str | None = None) -> None:

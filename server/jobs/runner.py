@@ -23,6 +23,7 @@ import json
 import logging
 import os
 import socket
+import sys
 import threading
 import time
 import traceback
@@ -36,26 +37,33 @@ from proto.package import PackageError
 from proto.rest import BuildOptions
 from server.core.config import Settings
 from server.ids import now_ms
+from server.jobs.isolation import run_in_child
 from server.jobs.records import (
     LOG_TAIL_LINES,
     JobRecord,
     append_log,
+    cancel_requested,
     is_running,
     is_terminal,
     lease_is_stale,
     lease_owner,
+    mark_cancelled,
     mark_failed,
     mark_requeued,
     mark_running,
     mark_succeeded,
 )
 from server.render_requests import render_camera_path
+from server.retention import collect_garbage
 from server.storage import NotFoundError, Storage
 from worker.build import STAGE_ORDER, BuildConfig, BuildError, make_pipeline, run_build
 
 log = logging.getLogger(__name__)
 
-ReapAction = Literal["failed", "requeued"]
+FAILED_EXIT = 75
+"""Exit code of a job's child process whose job failed (the record says how; EX_TEMPFAIL)."""
+
+ReapAction = Literal["failed", "requeued", "cancelled"]
 """What the reaper did to a job whose worker stopped renewing its lease."""
 
 
@@ -79,6 +87,14 @@ def log_tail(storage: Storage, rec: JobRecord, n: int = LOG_TAIL_LINES) -> list[
 
 class LeaseLost(RuntimeError):
     """Another worker took this job over (our lease went stale): stop without touching the record."""
+
+
+class JobCancelled(RuntimeError):
+    """The job was asked to stop (DELETE /v1/jobs/{id}): stop, mark it cancelled, remove its outputs."""
+
+
+class RetryJob(RuntimeError):
+    """Raised to the queue after a transient failure: huey runs the task again after its retry delay."""
 
 
 class Heartbeat:
@@ -115,11 +131,14 @@ class JobRunner:
         storage: Storage,
         enqueue_job: Callable[[str], None],
         enqueue_part: Callable[[str, str, int], None],
+        after_fork: Callable[[], None] | None = None,
     ) -> None:
         self.settings = settings
         self.storage = storage
         self.enqueue_job = enqueue_job
         self.enqueue_part = enqueue_part
+        self.after_fork = after_fork
+        """Run first in a job's child process (server.jobs.isolation: the queue's connection)."""
 
     # ------------------------------------------------------------------------------ lease handling
     def _acquire(self, jid: str, owner: str) -> JobRecord | None:
@@ -159,19 +178,43 @@ class JobRunner:
         self.storage.update_job(jid, change)
 
     def _owned_update(self, jid: str, owner: str, fn: Callable[[JobRecord], None]) -> JobRecord:
-        """Update the record only while we still hold its lease; LeaseLost otherwise."""
+        """Update the record only while we still hold its lease; LeaseLost otherwise, JobCancelled
+        when a cancel was requested (every progress report is a point where a job stops)."""
         lost: dict[str, bool] = {}
 
         def change(rec: JobRecord) -> None:
             if lease_owner(rec) != owner or not is_running(rec):
                 lost["yes"] = True
                 return
+            if cancel_requested(rec):
+                lost["cancel"] = True
+                return
             fn(rec)
 
         rec = self.storage.update_job(jid, change)
+        if lost.get("cancel"):
+            raise JobCancelled(f"job {jid}: cancelled on request")
         if lost:
             raise LeaseLost(f"job {jid}: lease taken over by another worker")
         return rec
+
+    def _cancel_requested(self, jid: str) -> bool:
+        with contextlib.suppress(NotFoundError, ValueError):
+            return cancel_requested(self.storage.get_job(jid))
+        return False
+
+    def _finish_cancel(self, jid: str, owner: str | None) -> None:
+        """Mark the job cancelled (while `owner` still holds it; None: whoever does) and remove what it
+        wrote: the job's working folder and any partial video. The record and its log stay."""
+
+        def change(rec: JobRecord) -> None:
+            if is_running(rec) and (owner is None or lease_owner(rec) == owner):
+                mark_cancelled(rec)
+
+        rec = self.storage.update_job(jid, change)
+        if rec["state"] == "cancelled":
+            self.storage.remove_job_outputs(jid)
+            log.info("job %s cancelled; its outputs were removed", jid)
 
     # ------------------------------------------------------------------------------ build jobs
     def run_job(self, jid: str) -> None:
@@ -186,17 +229,48 @@ class JobRunner:
             log.info("job %s: finished or running elsewhere, skipping", jid)
             return
         with Heartbeat(self.settings.job_lease_s / 3.0, lambda: self._renew(jid, owner)):
-            try:
-                if rec["kind"] == "render":
-                    self._run_render(rec, owner)
-                else:
-                    self._run_build(rec, owner)
-            except LeaseLost as e:
-                log.warning("%s", e)
-            except Exception as e:
-                self._on_error(jid, owner, e)
-                if self._should_retry(jid):
-                    raise  # huey retries it (retry_delay); the record says "queued"
+            if self.settings.job_isolation == "process":
+                failed = self._execute_in_child(rec, owner)
+            else:
+                failed = self._execute(rec, owner)
+        if failed and self._should_retry(jid):
+            raise RetryJob(f"job {jid}: transient failure, retried")  # huey's retry_delay applies
+
+    def _execute(self, rec: JobRecord, owner: str) -> bool:
+        """Run the job to its end here; every failure ends up in the record. True when it failed."""
+        jid = rec["id"]
+        try:
+            if rec["kind"] == "render":
+                self._run_render(rec, owner)
+            else:
+                self._run_build(rec, owner)
+        except JobCancelled:
+            self._finish_cancel(jid, owner)
+        except LeaseLost as e:
+            log.warning("%s", e)
+        except Exception as e:
+            self._on_error(jid, owner, e)
+            return True
+        return False
+
+    def _execute_in_child(self, rec: JobRecord, owner: str) -> bool:
+        """`_execute` in a child process (server.jobs.isolation), stopped at once on a cancel request.
+        True when the job failed (the child exits with FAILED_EXIT, or died)."""
+        jid = rec["id"]
+
+        def child() -> None:
+            if self.after_fork is not None:
+                self.after_fork()
+            if self._execute(rec, owner):
+                sys.exit(FAILED_EXIT)
+
+        code = run_in_child(child, lambda: self._cancel_requested(jid))
+        if code is None:
+            self._finish_cancel(jid, owner)
+            return False
+        if code not in (0, FAILED_EXIT):
+            self._on_error(jid, owner, RuntimeError(f"the job's process exited with code {code}"))
+        return code != 0
 
     def _should_retry(self, jid: str) -> bool:
         rec = self.storage.get_job(jid)
@@ -219,6 +293,7 @@ class JobRunner:
                 mark_requeued(rec, error=message)
 
         self.storage.update_job(jid, change)
+        self.storage.partial_render_path(jid).unlink(missing_ok=True)  # a retry starts the video anew
 
     def _run_build(self, rec: JobRecord, owner: str) -> None:
         jid = rec["id"]
@@ -434,6 +509,8 @@ class JobRunner:
             if action == "requeued":
                 log.warning("job %s: stale lease, re-enqueued", rec["id"])
                 self.enqueue_job(rec["id"])
+            if action == "cancelled":
+                self.storage.remove_job_outputs(rec["id"])
             if action:
                 acted.append(rec["id"])
         return acted
@@ -451,6 +528,10 @@ class JobRunner:
                 return
             if not lease_is_stale(r):
                 return  # renewed meanwhile
+            if cancel_requested(r):
+                mark_cancelled(r)
+                action["a"] = "cancelled"
+                return
             owner = lease_owner(r)
             if int(r.get("attempts", 0)) >= self.settings.job_max_attempts:
                 mark_failed(r, f"worker {owner} lost and no attempts left ({self.settings.job_max_attempts})")
@@ -489,7 +570,8 @@ def build_config(options: BuildOptions) -> BuildConfig:
 
 
 class Reaper:
-    """Runs `JobRunner.reap_stale_jobs` every `interval` seconds in a daemon thread."""
+    """Runs `JobRunner.reap_stale_jobs` every `interval` seconds in a daemon thread, and the storage
+    collection (server.retention) every `Settings.gc_interval_s`."""
 
     def __init__(self, runner: JobRunner, interval: float) -> None:
         self.runner = runner
@@ -498,9 +580,14 @@ class Reaper:
         self._thread = threading.Thread(target=self._run, daemon=True, name="ibr-reaper")
 
     def _run(self) -> None:
+        gc_every = self.runner.settings.gc_interval_s
+        next_gc = time.monotonic() + gc_every
         while not self._stop.wait(self.interval):
             try:
                 self.runner.reap_stale_jobs()
+                if gc_every > 0 and time.monotonic() >= next_gc:
+                    next_gc = time.monotonic() + gc_every
+                    collect_garbage(self.runner.storage, self.runner.settings)
             except Exception:
                 log.exception("reaper pass failed")
 

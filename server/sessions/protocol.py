@@ -332,9 +332,17 @@ class Session:
 
     # ------------------------------------------------------------------------------ loops
     async def _receive_loop(self) -> None:
+        idle_s = self.settings.session_idle_timeout_s
         try:
             while True:
-                raw = await self.t.receive()
+                try:
+                    async with asyncio.timeout(idle_s):
+                        raw = await self.t.receive()
+                except TimeoutError:
+                    # a client that went quiet (a forgotten tab, a dead peer behind a NAT) must not
+                    # hold one of the server's sessions for ever
+                    await self.t.close(CloseCode.IDLE, f"idle: no message for {idle_s:g} s")
+                    return
                 if raw is None:
                     return
                 try:

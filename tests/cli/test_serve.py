@@ -87,4 +87,5 @@ def test_seed_scene_queues_one_build_per_scene(tmp_path: Path) -> None:
     assert ps["has_cameras"] and len(ps["files"]) == 6 and rec["options"]["name"] == "tiny"
     assert len(storage.list_jobs()) == 1 and tasks.huey.pending_count() == 1
     storage.update_job(first, lambda r: r.update(state="failed"))
-    assert seed_scene(storage, tasks, scene, "dev") != first  # a failed seed build is retried on the next start
+    # a failed seed build is retried on the next start
+    assert seed_scene(storage, tasks, scene, "dev") != first

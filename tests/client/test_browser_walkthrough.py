@@ -12,11 +12,7 @@ from __future__ import annotations
 import json
 import math
 import os
-import subprocess
-import sys
-import time
 from collections.abc import Iterator
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -24,73 +20,27 @@ import cv2
 import numpy as np
 import pytest
 
-from tests.server.live import free_port, stop, synth_scene, wait_for_port
+from proto.cameras import Camera, quat_to_matrix
+from tests.client.browser import (
+    CHROMIUM,
+    REPO_ROOT,
+    TOKEN,
+    VIEWPORT,
+    WALK_VIEWPORT,
+    LiveServer,
+    chromium_page,
+    open_viewer,
+    viewer_state,
+    wait_idle,
+)
+from tests.server.live import free_port, synth_scene
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
-
-REPO_ROOT = Path(__file__).resolve().parents[2]
-CHROMIUM = Path("/usr/bin/chromium")
-TOKEN = "browser-test-token-0123456789"
-CHROMIUM_ARGS = [
-    "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run", "--disable-background-networking",
-    "--disable-component-update", "--disable-sync", "--enable-unsafe-swiftshader",
-]
-VIEWPORT = {"width": 1000, "height": 760}
-"""Page size for the upload page and the screenshots."""
-WALK_VIEWPORT = {"width": 640, "height": 480}
-"""Page size while walking: a 624×330 canvas, small enough for ≥ 10 frames/s from a CPU renderer on a
-busy 2-core machine (frames while moving are rendered at half that size)."""
 
 sync_api = pytest.importorskip("playwright.sync_api",
                                reason="playwright is not installed (pip install playwright)")
 if not CHROMIUM.exists():
     pytest.skip("no /usr/bin/chromium (apt-get install chromium)", allow_module_level=True)
-
-
-def render_backend() -> str:
-    """The GL backend when its modes are importable (EGL present), else the numpy reference."""
-    try:
-        import render.gl.resources  # noqa: F401
-
-        return "gl"
-    except ImportError:
-        return "reference"
-
-
-@dataclass
-class LiveServer:
-    """`ibr serve` on a fixed port and storage folder, so that it can be restarted in place."""
-
-    port: int
-    storage: Path
-    log_dir: Path
-    proc: subprocess.Popen[Any] | None = None
-    starts: int = 0
-
-    @property
-    def url(self) -> str:
-        return f"http://127.0.0.1:{self.port}"
-
-    def start(self) -> float:
-        """Start and wait until it listens; returns the monotonic time it began listening."""
-        self.starts += 1
-        env = dict(os.environ, IBR_TOKENS=TOKEN)
-        with open(self.log_dir / f"serve-{self.starts}.log", "wb") as out:
-            self.proc = subprocess.Popen(
-                [sys.executable, "-m", "cli.main", "serve", "--port", str(self.port),
-                 "--storage", str(self.storage), "--backend", render_backend()],
-                cwd=REPO_ROOT, env=env, stdout=out, stderr=subprocess.STDOUT)
-        wait_for_port(self.port, 60, self.proc)
-        return time.monotonic()
-
-    def stop(self) -> None:
-        if self.proc is not None:
-            stop(self.proc)
-            self.proc = None
-
-    def log_tail(self) -> str:
-        logs = sorted(self.log_dir.glob("serve-*.log"))
-        return logs[-1].read_text(errors="replace")[-3000:] if logs else ""
 
 
 def screenshot_dir(tmp: Path) -> Path:
@@ -123,16 +73,8 @@ def scene(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 @pytest.fixture(scope="module")
 def page(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Any]:
-    profile = tmp_path_factory.mktemp("chromium-profile")
-    with sync_api.sync_playwright() as p:
-        context = p.chromium.launch_persistent_context(
-            str(profile), executable_path=str(CHROMIUM), headless=True, args=CHROMIUM_ARGS,
-            viewport=VIEWPORT, accept_downloads=True, has_touch=True)
-        pg = context.new_page()
-        pg.page_errors = []  # type: ignore[attr-defined]
-        pg.on("pageerror", lambda e: pg.page_errors.append(str(e)))  # type: ignore[attr-defined]
+    with chromium_page(sync_api, tmp_path_factory.mktemp("chromium-profile")) as pg:
         yield pg
-        context.close()
 
 
 @pytest.fixture(scope="module")
@@ -145,7 +87,6 @@ def uploaded(server: LiveServer, scene: Path, page: Any, tmp_path_factory: pytes
     page.set_input_files("#photo-input", photos)
     page.set_input_files("#cameras-input", str(scene / "cameras.json"))
     page.fill("#name-input", "tiny street")
-    t0 = time.monotonic()
     page.click("#upload-button")
     page.wait_for_function("document.getElementById('upload-percent').textContent === '100 %'",
                            timeout=30_000)
@@ -157,54 +98,17 @@ def uploaded(server: LiveServer, scene: Path, page: Any, tmp_path_factory: pytes
         pytest.fail(f"build did not finish; server log:\n{server.log_tail()}")
     error = page.inner_text("#upload-error") if page.is_visible("#upload-error") else ""
     page.wait_for_selector("#dataset-list li img[src^='blob:']", timeout=20_000)
-    build_s = time.monotonic() - t0
     page.screenshot(path=str(shots / "upload.png"))
     stages = page.eval_on_selector_all(
         "#stage-table tbody tr", "rows => rows.map(r => [...r.cells].map(c => c.textContent))")
     items = page.eval_on_selector_all("#dataset-list li", "lis => lis.map(li => li.dataset.datasetId)")
-    return {"error": error, "stages": stages, "datasets": items, "build_s": build_s, "shots": shots,
+    return {"error": error, "stages": stages, "datasets": items, "shots": shots,
             "summary": page.inner_text("#selection-summary")}
 
 
 # --------------------------------------------------------------------------------------------- helpers
-def viewer_state(page: Any) -> dict:
-    return page.evaluate("""() => {
-        const v = window.ibr.viewer;
-        const p = v.getPose();
-        return {frames: v.framesReceived, drawn: v.framesDrawn, conn: v.connState, reconnects: v.reconnects,
-                pose: p, hud: v.hudNumbers(), header: v.lastHeader, mode: v.mode,
-                modes: v.scene ? v.scene.modes : [],
-                overlayHidden: document.getElementById('disconnected').hidden,
-                hudText: document.getElementById('hud').innerText};
-    }""")
-
-
-def open_viewer(page: Any, dataset_id: str) -> None:
-    """Open the viewer from the dataset list (unless it is already showing that dataset)."""
-    showing = f"Boolean(window.ibr.viewer && window.ibr.viewer.datasetId === {json.dumps(dataset_id)})"
-    if page.evaluate(showing):
-        return
-    if page.is_hidden("#upload-view"):
-        page.click("a[href='#/']")
-    page.click(f"#dataset-list li[data-dataset-id='{dataset_id}'] button.open")
-    page.wait_for_selector("#viewer-view:not([hidden])")
-    page.wait_for_function("window.ibr.viewer && window.ibr.viewer.framesDrawn > 0", timeout=60_000)
-
-
 def canvas_image(page: Any) -> np.ndarray:
     return decode_png(page.locator("#frame-canvas").screenshot())
-
-
-def wait_idle(page: Any, quiet_ms: int = 400, timeout_s: float = 20.0) -> None:
-    """Until no frame has arrived for `quiet_ms` (the full-quality resting frame has been drawn)."""
-    deadline = time.monotonic() + timeout_s
-    last = -1
-    while time.monotonic() < deadline:
-        n = page.evaluate("window.ibr.viewer.framesDrawn")
-        if n == last:
-            return
-        last = n
-        page.wait_for_timeout(quiet_ms)
 
 
 # --------------------------------------------------------------------------------------------- tests
@@ -237,10 +141,11 @@ def test_viewer_streams_frames_and_walks_forward(uploaded: dict, page: Any) -> N
     end = viewer_state(page)
     after = canvas_image(page)
 
+    # Frames stream while the key is held (not one frame at the end); the rate, ≥ 10 frames/s, is a
+    # benchmark: tests/bench/bench_browser.py.
     frames = moving["frames"] - start["frames"]
-    print(f"walk: {frames} frames while W was held for 1 s; HUD {moving['hud']}")
     log = page.evaluate("[window.ibr.viewer.frameLog, window.ibr.viewer.lastSentSeq]")
-    assert frames >= 10, f"only {frames} frames while W was held for 1 s; recent frames, last seq: {log}"
+    assert frames > 0, f"no frame while W was held for 1 s; recent frames, last seq: {log}"
     step = np.subtract(end["pose"]["position"], start["pose"]["position"])
     forward = np.asarray(start["pose"]["forward"])
     assert float(step @ forward) > 0.5 * float(np.linalg.norm(step)) > 0, (step, forward)
@@ -269,12 +174,22 @@ def test_mode_selector_and_nearest_photo(uploaded: dict, page: Any) -> None:
     open_viewer(page, uploaded["datasets"][0])
     state = viewer_state(page)
     modes = state["modes"]
-    assert len(modes) >= 2, modes
-    other = next(m for m in modes if m != state["mode"])
-    page.select_option("#mode-select", other)
-    page.wait_for_function(f"window.ibr.viewer.lastHeader.mode === {json.dumps(other)}", timeout=20_000)
-    used = page.evaluate("window.ibr.viewer.lastHeader.cameras_used")
-    assert isinstance(used, list)
+    assert state["mode"] == "ours" and "nearest" in modes, modes
+    # A pose a quarter of the way from input camera 1 to camera 2: the `nearest` mode blends the two
+    # inputs whose centres are nearest the pose, nearest first (render/baselines/nearest.py), and the
+    # frame header (what the minimap highlights) lists them.
+    cams = np.array(page.evaluate("window.ibr.viewer.scene.cameras.map(c => c.position)"))
+    pose = cams[1] + 0.25 * (cams[2] - cams[1])
+    expected = [int(i) for i in np.argsort(np.linalg.norm(cams - pose, axis=1), kind="stable")[:2]]
+    assert expected == [1, 2], (expected, cams)  # the tiny street's photos lie along its path
+    page.evaluate("p => window.ibr.viewer.setPose(p, window.ibr.viewer.scene.cameras[1].quaternion)",
+                  pose.tolist())
+    page.select_option("#mode-select", "nearest")
+    page.wait_for_function("window.ibr.viewer.lastHeader.mode === 'nearest'", timeout=20_000)
+    wait_idle(page)
+    header = page.evaluate("[window.ibr.viewer.lastHeader, window.ibr.viewer.lastSentSeq]")
+    assert header[0]["seq"] == header[1], header  # the frame answers the pose set above
+    assert header[0]["mode"] == "nearest" and header[0]["cameras_used"] == expected, header[0]
     page.click("#nearest-button")
     page.wait_for_timeout(300)
     pose = viewer_state(page)["pose"]
@@ -398,24 +313,14 @@ def test_reconnects_after_a_server_restart_and_resumes_the_pose(uploaded: dict, 
     page.wait_for_function("!document.getElementById('disconnected').hidden", timeout=10_000)
     overlay = page.inner_text("#disconnected")
     assert "Disconnected" in overlay, overlay
-    listening = server.start()
-    page.wait_for_function("window.ibr.viewer.connState === 'open'", timeout=15_000, polling=20)
-    reconnected_s = time.monotonic() - listening
+    server.start()
+    # How fast it reconnects (the client's backoff is capped at 1 s) is a benchmark:
+    # tests/bench/bench_browser.py. Here: it reconnects, gets the scene again and resumes the pose.
     page.wait_for_function("window.ibr.viewer.connState === 'open' && !window.ibr.viewer.awaitingScene",
                            timeout=30_000, polling=20)
-    scene_s = time.monotonic() - listening
     page.wait_for_function(f"window.ibr.viewer.framesReceived > {before['frames']}",
                            timeout=15_000, polling=20)
-    resumed_s = time.monotonic() - listening
     after = viewer_state(page)
-    timings = (f"after the server listened again: reconnected {reconnected_s:.2f} s, "
-               f"scene_info {scene_s:.2f} s "
-               f"(the server loads the package), first frame {resumed_s:.2f} s "
-               f"(render {after['header']['timings']['render_ms']:.0f} ms)")
-    print(timings)
-    # The client's part (backoff capped at 1 s) is the reconnect; loading the dataset is the server's.
-    assert reconnected_s < 5.0, timings
-    assert resumed_s - scene_s < 5.0, timings
     assert after["reconnects"] >= 1 and after["overlayHidden"]
     np.testing.assert_allclose(after["pose"]["position"], before["pose"]["position"], atol=1e-9)
     page.locator("#frame-canvas").focus()
@@ -465,12 +370,44 @@ def test_messages_js_validates_what_it_sends_and_receives(server: LiveServer, pa
     assert result["frame"] == [3, 3]
 
 
+def test_the_client_builds_poses_in_the_wire_convention(server: LiveServer, page: Any) -> None:
+    """The quaternions of client/web/js/pose.js (what the viewer sends) mean on the server what the
+    protocol says: camera-to-world, OpenCV axes (+x right, +y down, +z forward), (w, x, y, z)."""
+    if not page.url.startswith(server.url):
+        page.goto(f"{server.url}/#/")
+    js = page.evaluate("""async () => {
+        const p = await import('/js/pose.js');
+        const frame = p.makeFrame([0, -1, 0], [1, 0, 0, 0]);  // world up is −y, start looking along +z
+        const q = [0.8, 0.2, -0.4, 0.3];
+        return {level: p.quaternionOf(frame, 0, 0), right: p.quaternionOf(frame, 0.5, 0),
+                up: p.quaternionOf(frame, 0, 0.3), axes: p.cameraAxes(q), q};
+    }""")
+    K = np.array([[100.0, 0, 50], [0, 100.0, 40], [0, 0, 1]])
+
+    def seen(q: list[float]) -> np.ndarray:
+        """Pixel of the world point 2 m along +z and of one 1 m above it, for a camera at the origin."""
+        uv, _ = Camera.from_pose(K, np.zeros(3), q, 100, 80).project(np.array([[0.0, 0, 2], [0.0, -1, 2]]))
+        return uv
+
+    level = seen(js["level"])
+    np.testing.assert_allclose(level[0], [50, 40], atol=1e-9)  # looks along +z
+    assert level[1][1] < 40 and abs(level[1][0] - 50) < 1e-9  # world up (−y) is image up: no roll
+    assert seen(js["right"])[0][0] < 50  # turned right (yaw > 0): what was ahead is now on the left
+    assert seen(js["up"])[0][1] > 40  # looked up (pitch > 0): what was ahead is now lower
+    R = quat_to_matrix(js["q"])  # the camera's axes in world coordinates are the matrix's columns
+    for name, column in (("right", 0), ("down", 1), ("forward", 2)):
+        np.testing.assert_allclose(js["axes"][name], R[:, column], atol=1e-12)
+
+
 def test_full_screen_button(uploaded: dict, page: Any) -> None:
     open_viewer(page, uploaded["datasets"][0])
+    full = "document.fullscreenElement && document.fullscreenElement.id"
     page.click("#fullscreen-button")
-    page.wait_for_function("document.fullscreenElement === document.getElementById('stage')", timeout=5_000)
-    page.keyboard.press("f")
+    page.wait_for_function("document.fullscreenElement !== null", timeout=5_000)
+    assert page.evaluate(full) == "stage"  # the frame and its HUD, not the whole page
+    page.keyboard.press("f")  # the key toggles it back
     page.wait_for_function("document.fullscreenElement === null", timeout=5_000)
+    assert page.evaluate(full) is None
 
 
 def test_unknown_dataset_says_so_and_stops_retrying(server: LiveServer, page: Any) -> None:

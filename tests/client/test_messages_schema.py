@@ -130,10 +130,3 @@ def test_build_calls_use_only_schema_fields() -> None:
         if "..." not in keys:
             missing = [k for k in defs[types[tag]].get("required", []) if k not in keys and k != "type"]
             assert not missing, f"{file}: build({tag!r}) leaves out required {missing}"
-
-
-def test_pose_convention_is_stated_in_the_client() -> None:
-    """The wire convention must be the one the client code says it sends."""
-    js = MESSAGES_JS.read_text(encoding="utf-8")
-    assert "camera-to-world" in js and "+y down" in js and "(w, x, y, z)" in js
-

@@ -52,13 +52,25 @@ def report(two_planes):
     return evaluate_package(two_planes, EvalOptions(modes=MODES, timing_views=0, views=(1, 2, 3)))
 
 
-def test_report_has_every_mode_with_finite_means(report):
+def test_report_scores_every_mode_on_the_held_out_views(report):
     assert set(report["modes"]) == set(MODES)
     for mode, m in report["modes"].items():
-        for key in ("psnr", "ssim", "psnr_covered", "ssim_covered", "coverage"):
-            assert np.isfinite(m[key]), (mode, key)
-        assert m["n_views"] == 3 and m["n_errors"] == 0
-    assert len(report["rows"]) == 3 * len(MODES)
+        assert m["n_views"] == 3 and m["n_errors"] == 0, mode
+        for key in ("ssim", "ssim_covered", "ssim_common"):
+            assert 0 < m[key] <= 1, (mode, key, m[key])
+        assert 0 < m["coverage"] <= 1 and 20 < m["psnr"] < 60, (mode, m)
+    # every mode, every held-out view, once: the views asked for, each scored against its own photo
+    rows = sorted((r["mode"], r["index"], r["view"]) for r in report["rows"])
+    assert rows == sorted((mode, i, f"img{i:02d}.png") for mode in MODES for i in (1, 2, 3))
+
+
+def test_ours_beats_the_nearest_photo_on_the_held_out_views(report):
+    """Measured on this scene (reference backend): ours 36.0 dB / SSIM 0.994, nearest 33.4 dB / 0.988
+    (mean of views 1-3). The floors leave 3 dB and 0.02 of margin; ours above nearest is the method's
+    claim, by 2.6 dB here."""
+    ours, nearest = report["modes"]["ours"], report["modes"]["nearest"]
+    assert ours["psnr"] > 33.0 and ours["ssim"] > 0.97, ours
+    assert ours["psnr"] > nearest["psnr"] and ours["ssim"] > nearest["ssim"], (ours, nearest)
 
 
 def test_frame_time_is_measured_at_800x600_and_names_the_backend(two_planes):

@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 import json
+import math
 import struct
 
+import numpy as np
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
+from proto.cameras import Camera
 from proto.messages import (
     SUBPROTOCOL,
     FrameHeader,
@@ -44,7 +47,24 @@ def test_pose_round_trips_and_keeps_the_convention_fields() -> None:
     assert isinstance(p, Pose)
     assert p.position == (1.0, 2.0, 3.0) and p.quaternion == (1.0, 0.0, 0.0, 0.0) and p.eye == "mono"
     assert parse_client_message(p.model_dump_json()) == p
-    assert "camera-to-world" in (Pose.__doc__ or "") and "+y down" in (Pose.__doc__ or "")
+
+
+def test_a_pose_is_camera_to_world_with_opencv_axes() -> None:
+    """What the server renders for a pose (it builds the camera with `Camera.from_pose`, as here): the
+    position is the camera centre and the quaternion turns camera axes into world axes, +x right, +y
+    down, +z forward. Known answer: a quarter turn about world +y, so the camera looks along world +x."""
+    half = math.sqrt(0.5)
+    pose = parse_client_message(_pose(position=[1, 2, 3], quaternion=[half, 0, half, 0]))
+    assert isinstance(pose, Pose)
+    K = np.array([[100.0, 0, 50], [0, 100.0, 40], [0, 0, 1]])
+    cam = Camera.from_pose(K, np.array(pose.position), pose.quaternion, 100, 80)
+    np.testing.assert_allclose(cam.center, [1, 2, 3], atol=1e-12)
+    ahead, below, right = np.array([[3.0, 2, 3], [3.0, 2.5, 3], [3.0, 2, 2.5]])  # world +x, +y, −z
+    uv, depth = cam.project(np.stack([ahead, below, right]))
+    np.testing.assert_allclose(depth, [2, 2, 2], atol=1e-12)
+    np.testing.assert_allclose(uv[0], [50, 40], atol=1e-9)  # straight ahead: the principal point
+    np.testing.assert_allclose(uv[1], [50, 40 + 100 * 0.25], atol=1e-9)  # world +y is image down
+    np.testing.assert_allclose(uv[2], [50 + 100 * 0.25, 40], atol=1e-9)  # world −z is image right
 
 
 @pytest.mark.parametrize(

@@ -124,6 +124,8 @@ export class UploadPage {
     } else if (final.state === "failed") {
       const log = Array.isArray(final.log_tail) && final.log_tail.length ? `\n\n${final.log_tail.join("\n")}` : "";
       this._showError(`build failed: ${final.error || "no detail"}${log}`);
+    } else if (final.state === "cancelled") {
+      this._setJob(0, "cancelled");
     }
     return final;
   }

@@ -12,11 +12,17 @@ from fastapi import APIRouter, HTTPException, Response, status
 from fastapi.responses import FileResponse, StreamingResponse
 
 from proto.rest import Dataset, Job, RenderCreate
-from server.api.deps import CallerDep, DatasetId, StorageDep, TasksDep, WriterDep
+from server.api.deps import CallerDep, DatasetId, SettingsDep, StorageDep, TasksDep, WriterDep
 from server.api.routes.jobs import job_view
 from server.jobs.records import new_job_record
 from server.owners import Principal, check_visible
-from server.render_requests import RenderPathError, check_render_request
+from server.render_requests import (
+    RenderBudgetError,
+    RenderPathError,
+    check_render_budget,
+    check_render_request,
+    dataset_frame_size,
+)
 from server.storage import Storage
 
 log = logging.getLogger(__name__)
@@ -158,19 +164,34 @@ def get_dataset_thumbnail(dataset_id: DatasetId, storage: StorageDep, caller: Ca
     operation_id="create_render",
     status_code=status.HTTP_202_ACCEPTED,
     response_model=Job,
-    responses={**_404, 422: {"description": "invalid camera path"}},
+    responses={
+        **_404,
+        413: {"description": "over the per-request render budget (pixel-frames)"},
+        422: {"description": "invalid camera path"},
+        429: {"description": "the owner's queued and running renders use its render budget"},
+    },
 )
 def create_render(
-    dataset_id: DatasetId, body: RenderCreate, storage: StorageDep, tasks: TasksDep, caller: WriterDep
+    dataset_id: DatasetId,
+    body: RenderCreate,
+    settings: SettingsDep,
+    storage: StorageDep,
+    tasks: TasksDep,
+    caller: WriterDep,
 ) -> Job:
     """Render a camera path to MP4 as a job; when it succeeds, GET /v1/jobs/{id}/video."""
     visible_dataset(storage, caller, dataset_id)  # 404 when there is no such dataset
     options = body.model_dump(exclude_none=True)
     try:
-        check_render_request(options)
+        cost = check_render_request(options, dataset_frame_size(storage.dataset_dir(dataset_id)))
     except RenderPathError as e:
         raise HTTPException(422, detail=str(e)) from e
+    try:
+        check_render_budget(settings, storage, caller.id, cost)
+    except RenderBudgetError as e:
+        raise HTTPException(e.status, detail=e.detail) from e
     rec = new_job_record("render", options=options, dataset_id=dataset_id, owner=caller.id)
+    rec["cost_pixel_frames"] = cost
     storage.create_job(rec)
     tasks.enqueue_job(rec["id"])
     return job_view(storage, rec)

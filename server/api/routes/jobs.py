@@ -7,13 +7,13 @@ import json
 import logging
 from collections.abc import AsyncIterator
 
-from fastapi import APIRouter, HTTPException, Request, status
-from fastapi.responses import FileResponse, StreamingResponse
+from fastapi import APIRouter, HTTPException, Request, Response, status
+from fastapi.responses import FileResponse, JSONResponse, StreamingResponse
 
 from proto.rest import Job, JobCreate
 from server.api.deps import CallerDep, JobId, StorageDep, TasksDep, WriterDep
 from server.api.routes.photosets import visible_photoset
-from server.jobs.records import JobRecord, is_terminal, new_job_record
+from server.jobs.records import JobRecord, is_terminal, new_job_record, request_cancel
 from server.jobs.runner import build_config, log_tail
 from server.owners import Principal, check_visible
 from server.storage import NotFoundError, Storage
@@ -83,6 +83,32 @@ def visible_job(storage: Storage, caller: Principal, job_id: str) -> JobRecord:
 def get_job(job_id: JobId, storage: StorageDep, caller: CallerDep) -> Job:
     """State (queued|running|succeeded|failed), stage, progress 0–1, timings, log tail, error."""
     return job_view(storage, visible_job(storage, caller, job_id))
+
+
+@router.delete(
+    "/{job_id}",
+    operation_id="delete_job",
+    status_code=204,
+    response_model=None,
+    responses={
+        202: {"model": Job, "description": "the job was queued or running: it is cancelled"},
+        204: {"description": "the finished job, its log and its files were removed"},
+        404: {"description": "no such job"},
+    },
+)
+def delete_job(job_id: JobId, storage: StorageDep, caller: WriterDep) -> Response:
+    """Cancel a queued or running job (202: a queued one ends at once, a running one is stopped by its
+    worker within seconds and its partial files removed), or delete a finished one (204: record, log,
+    working folder, video; a dataset it published stays)."""
+    if is_terminal(visible_job(storage, caller, job_id)):
+        storage.delete_job(job_id)
+        log.info("job %s deleted", job_id)
+        return Response(status_code=204)
+    rec = storage.update_job(job_id, request_cancel)  # queued: cancelled now; running: flagged
+    if rec["state"] == "cancelled":
+        storage.remove_job_outputs(job_id)  # it was queued: nothing runs it any more
+    log.info("job %s: cancel requested (%s)", job_id, rec["state"])
+    return JSONResponse(job_view(storage, rec).model_dump(mode="json"), status_code=202)
 
 
 @router.get(

@@ -7,13 +7,13 @@ from typing import Any
 
 from fastapi import APIRouter, HTTPException, Request, Response, status
 from starlette.concurrency import run_in_threadpool
-from starlette.datastructures import UploadFile
 
 from proto.rest import Photoset
 from server.api.deps import CallerDep, PhotosetId, SettingsDep, StorageDep, WriterDep
 from server.owners import Principal, check_visible
+from server.retention import owner_bytes
 from server.storage import NotFoundError, Storage
-from server.uploads import PhotosetWriter, UploadError, limited_receive
+from server.uploads import CHUNK, MultipartUpload, PhotosetWriter, UploadError
 
 log = logging.getLogger(__name__)
 
@@ -43,10 +43,10 @@ _UPLOAD_BODY = {
 }
 
 _ERRORS: dict[int | str, dict[str, Any]] = {
-    400: {"description": "unsafe zip entry, bad file name"},
-    413: {"description": "over the size or file-count limit"},
+    400: {"description": "malformed multipart body, unsafe zip entry, bad file name"},
+    413: {"description": "over the size, file-count, zip-ratio or pixel limit"},
     415: {"description": "a file is not a JPEG/PNG image (or not a valid zip)"},
-    422: {"description": "no photos"},
+    422: {"description": "no photos, not multipart, unusable cameras.json"},
 }
 
 
@@ -61,33 +61,29 @@ _ERRORS: dict[int | str, dict[str, Any]] = {
 async def create_photoset(
     request: Request, settings: SettingsDep, storage: StorageDep, caller: WriterDep
 ) -> Photoset:
-    """Upload photos. The body is streamed to disk in chunks; on any refusal nothing is stored."""
+    """Upload photos. The body is parsed as it streams, each file written straight into a staging folder
+    under the storage root; on any refusal nothing is stored."""
     limit = settings.upload_limit(caller.spec)
+    if settings.max_owner_bytes is not None:
+        left = settings.max_owner_bytes - await run_in_threadpool(owner_bytes, storage, caller.id)
+        if left <= 0:
+            raise HTTPException(413, detail=f"storage quota of {settings.max_owner_bytes} bytes used up")
+        limit = min(limit, left)  # the upload's own limit enforces the rest of the quota
     declared = request.headers.get("content-length")
     if declared is not None and declared.isdigit() and int(declared) > limit:
         raise HTTPException(413, detail=f"upload of {declared} bytes exceeds the limit of {limit} bytes")
-    request._receive = limited_receive(request._receive, limit)  # counts chunked bodies as they stream
-    writer = PhotosetWriter(storage, limit, settings.max_upload_files, settings.max_zip_entries)
+    writer = PhotosetWriter(
+        storage,
+        limit,
+        settings.max_upload_files,
+        settings.max_zip_entries,
+        max_zip_ratio=settings.max_zip_ratio,
+        max_image_pixels=settings.max_image_pixels,
+    )
     try:
-        try:
-            form = await request.form(
-                max_files=settings.max_upload_files + 1, max_fields=20, max_part_size=1024 * 1024
-            )
-        except UploadError:
-            raise
-        except Exception as e:  # malformed multipart: the parser's message says where
-            raise UploadError(400, f"malformed multipart body: {e}") from e
-        try:
-            parts = [v for v in form.getlist("files") if isinstance(v, UploadFile)]
-            name_field = form.get("name")
-            name = name_field if isinstance(name_field, str) else None
-            if not parts:
-                raise UploadError(422, "no 'files' parts in the multipart body")
-            for part in parts:
-                await run_in_threadpool(writer.add_file, part.filename or "upload", part.file)
-            meta = writer.publish(name, owner=caller.id)
-        finally:
-            await form.close()
+        upload = MultipartUpload(writer, request.headers.get("content-type", ""))
+        await _stream_body(request, upload, limit)
+        meta = writer.publish(upload.name, owner=caller.id)
     except UploadError as e:
         writer.discard()
         log.info("upload refused (%d): %s", e.status, e.detail)
@@ -97,6 +93,24 @@ async def create_photoset(
         raise
     log.info("photoset %s: %d photos, %d bytes", meta["id"], len(meta["files"]), meta["total_bytes"])
     return Photoset.model_validate(meta)
+
+
+async def _stream_body(request: Request, upload: MultipartUpload, limit: int) -> None:
+    """Feed the request body to `upload` in batches of about CHUNK bytes (at most CHUNK plus one ASGI
+    message in memory), off the event loop since the parser writes files, counting it against `limit`
+    as it arrives (bodies without Content-Length included)."""
+    seen = 0
+    batch = bytearray()
+    async for chunk in request.stream():
+        seen += len(chunk)
+        if seen > limit:
+            raise UploadError(413, f"upload exceeds the limit of {limit} bytes")
+        batch += chunk
+        if len(batch) >= CHUNK:
+            await run_in_threadpool(upload.feed, bytes(batch))
+            batch.clear()
+    await run_in_threadpool(upload.feed, bytes(batch))
+    await run_in_threadpool(upload.finish)
 
 
 @router.get("", operation_id="list_photosets", response_model=list[Photoset])

@@ -1,7 +1,8 @@
 """The render-session websocket: /v1/datasets/{dataset_id}/session (protocol: docs/protocol.md).
 
 This module only adapts starlette's WebSocket to the transport interface of server.sessions and
-enforces authentication and per-token session limits; the protocol lives in server.sessions.protocol.
+enforces authentication and the session limits (server-wide, then per token); the protocol lives in
+server.sessions.protocol.
 """
 
 from __future__ import annotations
@@ -100,6 +101,14 @@ async def render_session(ws: WebSocket, dataset_id: str) -> None:
         await transport.close(CloseCode.NOT_FOUND, f"no dataset {dataset_id!r}")
         return
     counts: dict[str, int] = app.state.session_counts
+    if sum(counts.values()) >= settings.max_sessions:
+        # server-wide first: sessions share one render thread, and each one beyond what it sustains
+        # slows every other session's frames (a refusal costs the handshake only)
+        await transport.close(
+            CloseCode.SERVER_BUSY,
+            f"server busy: {settings.max_sessions} render sessions are open; try again later",
+        )
+        return
     key = principal.spec.token if principal.spec is not None else principal.id
     limit = settings.session_limit(principal.spec)
     if counts.get(key, 0) >= limit:

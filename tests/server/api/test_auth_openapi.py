@@ -20,6 +20,7 @@ OPERATION_IDS = {
     ("post", "/v1/jobs"): "create_job",
     ("get", "/v1/jobs"): "list_jobs",
     ("get", "/v1/jobs/{job_id}"): "get_job",
+    ("delete", "/v1/jobs/{job_id}"): "delete_job",
     ("get", "/v1/jobs/{job_id}/events"): "job_events",
     ("get", "/v1/jobs/{job_id}/video"): "get_job_video",
     ("get", "/v1/datasets"): "list_datasets",
@@ -68,9 +69,30 @@ def test_healthz_needs_no_token_and_readyz_checks_dependencies(
     assert ready.status_code == 200 and ready.json()["checks"] == {"storage": "ok", "queue": "ok"}
 
 
-def test_malformed_ids_are_422_not_path_tricks(client: TestClient, auth: dict[str, Any]) -> None:
-    for url in ("/v1/photosets/..%2F..%2Fetc", "/v1/datasets/ABC", "/v1/jobs/123"):
-        assert client.get(url, headers=auth).status_code in (404, 422)
+@pytest.mark.parametrize(
+    ("url", "name"),
+    [
+        ("/v1/datasets/ABC", "dataset_id"),
+        ("/v1/jobs/123", "job_id"),
+        ("/v1/photosets/0123456789abcdeg", "photoset_id"),  # 16 characters, one not hex
+        ("/v1/datasets/0123456789ABCDEF", "dataset_id"),  # ids are lower-case hex
+    ],
+)
+def test_a_malformed_id_is_a_422_naming_the_id_pattern(
+    client: TestClient, auth: dict[str, Any], url: str, name: str
+) -> None:
+    """Ids are checked against their pattern before any storage lookup."""
+    r = client.get(url, headers=auth)
+    assert r.status_code == 422, r.text
+    (error,) = r.json()["detail"]
+    assert error["loc"] == ["path", name] and error["type"] == "string_pattern_mismatch", error
+
+
+def test_an_encoded_slash_in_an_id_matches_no_route(client: TestClient, auth: dict[str, Any]) -> None:
+    """`..%2F..%2Fetc` arrives decoded as `../../etc`, several path segments, so no `{id}` route matches:
+    the router's own 404, never a lookup of a file called `../../etc` (whose 404 would name the id)."""
+    r = client.get("/v1/photosets/..%2F..%2Fetc", headers=auth)
+    assert r.status_code == 404 and r.json() == {"detail": "Not Found"}
 
 
 def test_cors_is_configurable(settings: Settings) -> None:

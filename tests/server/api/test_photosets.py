@@ -176,4 +176,4 @@ def test_per_token_upload_limit(settings: Settings) -> None:
 
 def test_no_files_is_a_422(client: TestClient, auth: dict[str, Any]) -> None:
     r = client.post("/v1/photosets", data={"name": "x"}, headers=auth)
-    assert r.status_code in (400, 422) and r.json()["detail"]
+    assert r.status_code == 422 and "no 'files' parts" in r.json()["detail"], r.text

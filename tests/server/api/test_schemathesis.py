@@ -32,7 +32,7 @@ def api_schema(tmp_path_factory: pytest.TempPathFactory) -> Any:
 
 def test_no_operation_answers_5xx(api_schema: Any) -> None:
     operations = [r.ok() for r in api_schema.get_all_operations()]
-    assert len(operations) == 20
+    assert len(operations) == 21
     for operation in operations:
 
         @given(case=operation.as_strategy())

@@ -79,7 +79,8 @@ def test_new_records_store_the_keys_the_service_always_stored() -> None:
 
 
 def test_terminal_states_are_wire_states() -> None:
-    assert TERMINAL_STATES == {"succeeded", "failed"} and TERMINAL_STATES < set(get_args(JobState))
+    assert TERMINAL_STATES == {"succeeded", "failed", "cancelled"}
+    assert TERMINAL_STATES < set(get_args(JobState))
 
 
 def test_a_job_runs_is_requeued_then_fails_with_its_log() -> None:

@@ -16,7 +16,7 @@ from server.core.config import Settings
 from server.ids import now_ms
 from server.jobs import runner as runner_module
 from server.jobs.records import JobRecord, new_job_record
-from server.jobs.runner import JobRunner, log_tail
+from server.jobs.runner import JobRunner, RetryJob, log_tail
 from server.jobs.tasks import Tasks, make_tasks
 from server.storage import Storage
 from server.uploads import PhotosetWriter
@@ -24,7 +24,13 @@ from server.uploads import PhotosetWriter
 
 @pytest.fixture
 def tasks(tmp_path: Path) -> Tasks:
-    return make_tasks(Settings(storage=tmp_path / "st", job_lease_s=5, job_max_attempts=2, part_claim_s=1))
+    # the lease logic, in the worker thread: monkeypatched renders and their observations stay in this
+    # process (job processes are tested in tests/server/jobs/test_isolation.py)
+    return make_tasks(
+        Settings(
+            storage=tmp_path / "st", job_lease_s=5, job_max_attempts=2, part_claim_s=1, job_isolation="thread"
+        )
+    )
 
 
 def _running(tasks: Tasks, expires_in_s: float, attempts: int = 1) -> str:
@@ -115,7 +121,7 @@ def _queued_render(storage: Storage) -> str:
 def test_a_job_longer_than_its_lease_keeps_it_fresh(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     # lease 1.5 s, renewed every 0.5 s (1 s of slack for a late beat on a loaded machine); the render
     # takes over three leases while another worker reaps
-    settings = Settings(storage=tmp_path / "st", job_lease_s=1.5, job_max_attempts=2)
+    settings = Settings(storage=tmp_path / "st", job_lease_s=1.5, job_max_attempts=2, job_isolation="thread")
     t = make_tasks(settings)
     jid = _queued_render(t.runner.storage)
     other = JobRunner(
@@ -159,7 +165,7 @@ def test_a_transient_failure_is_retried_and_the_retry_succeeds(
 
     monkeypatch.setattr(runner_module, "render_camera_path", flaky_render)
     jid = _queued_render(tasks.runner.storage)
-    with pytest.raises(ConnectionResetError):  # re-raised so that huey retries the task
+    with pytest.raises(RetryJob):  # raised so that huey retries the task
         tasks.runner.run_job(jid)
     rec = tasks.runner.storage.get_job(jid)
     assert rec["state"] == "queued" and rec["lease"] is None and rec["attempts"] == 1

@@ -412,11 +412,10 @@ def test_no_hello_in_time_closes_the_session(
     # The hello timeout is a module constant of the session (Settings has no field for it).
     monkeypatch.setattr(protocol, "HELLO_TIMEOUT_S", 0.3)
     client, did = setup
-    started = time.monotonic()
     with client.websocket_connect(_url(did), subprotocols=[SUBPROTOCOL]) as ws:
+        # the 5 s receive deadline fails the test unless the patched 0.3 s applies (the default is 60 s)
         code, reason, texts = _until_closed(ws, "the close for a missing hello", timeout=5.0)
     assert code == 4005 and "no hello within" in reason and texts == []
-    assert time.monotonic() - started < 4.0
 
 
 def test_a_render_that_raises_gets_render_failed_and_the_session_goes_on(

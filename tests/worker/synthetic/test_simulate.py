@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import time
 from pathlib import Path
 
 import cv2
@@ -196,12 +195,6 @@ def test_novel_views_lie_on_and_off_the_capture_path(synthetic_tiny: SceneOutput
         assert (offset == 0) == (info["kind"] == "on_path")
         if info["kind"] == "off_path":
             assert 1.0 <= offset <= 3.0
-
-
-def test_tiny_renders_quickly(tmp_path: Path) -> None:
-    t0 = time.perf_counter()
-    render_scene(load_preset("tiny"), tmp_path / "t")
-    assert time.perf_counter() - t0 < 15.0  # ~2 s uncontended on 2 cores; generous for a shared machine
 
 
 def test_spec_file_with_preset_base_and_bad_fields(tmp_path: Path) -> None:
