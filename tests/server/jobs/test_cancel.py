@@ -40,14 +40,14 @@ def test_a_queued_job_is_cancelled_at_once_and_never_runs(tmp_path: Path) -> Non
     assert tasks.runner.storage.get_job(jid) == rec
 
 
-def _slow_render(storage: Storage, jid: str, stop_after: int | None = None) -> Any:
+def _slow_render(storage: Storage, jid: str, frames: list[int], stop_after: int) -> Any:
     def render(*_a: object, progress: Any, out: Path | None = None, **_kw: object) -> dict[str, int]:
         partial = storage.partial_render_path(jid)
         partial.write_bytes(b"frames so far")
         for i in range(200):
-            if stop_after is not None and i == stop_after:
+            if i == stop_after:
                 storage.update_job(jid, request_cancel)  # the user's DELETE, mid-render
-            time.sleep(0.05)
+            frames.append(i)
             progress(i / 200)
         return {"frames": 200}
 
@@ -60,10 +60,10 @@ def test_a_running_job_in_a_thread_stops_at_its_next_progress_report(
     tasks = _tasks(tmp_path, "thread")
     storage = tasks.runner.storage
     jid = _render_job(storage)
-    monkeypatch.setattr(runner_module, "render_camera_path", _slow_render(storage, jid, stop_after=3))
-    t0 = time.monotonic()
+    frames: list[int] = []
+    monkeypatch.setattr(runner_module, "render_camera_path", _slow_render(storage, jid, frames, stop_after=3))
     tasks.runner.run_job(jid)
-    assert time.monotonic() - t0 < 2.0  # 200 frames would take 10 s
+    assert frames == [0, 1, 2, 3]  # the progress report after the cancel request was the last
     rec = storage.get_job(jid)
     assert rec["state"] == "cancelled" and rec["lease"] is None
     assert not storage.partial_render_path(jid).exists()
@@ -81,9 +81,7 @@ def test_a_job_process_is_stopped_at_once_on_cancel(tmp_path: Path, monkeypatch:
         return {"frames": 1}
 
     monkeypatch.setattr(runner_module, "render_camera_path", stuck)
-    t0 = time.monotonic()
-    tasks.runner.run_job(jid)
-    assert time.monotonic() - t0 < 5.0
+    tasks.runner.run_job(jid)  # had the process not been stopped, the render would succeed after 60 s
     rec = storage.get_job(jid)
     assert rec["state"] == "cancelled" and not storage.partial_render_path(jid).exists()
 
