@@ -6,13 +6,16 @@ stretches between progress reports; a child process can be terminated at any mom
 system when it exits, however the allocator fragments. The worker thread that took the job keeps its
 lease alive and watches for a cancel request while the child works.
 
-The child is forked (no re-import: it starts in milliseconds and sees the parent's configuration); it
-must not share the queue's SQLite connection with its parent, hence `reset_queue_after_fork`.
+Children come from multiprocessing's *forkserver*: a clean process started once (with the job modules
+imported, so a child starts in milliseconds) that forks a child per job. Forking the worker itself is
+not safe: its threads and native libraries (PyAV's scaler threads, OpenCV's pools, llvmpipe) hold
+locks that a forked child inherits locked — measured here as job children hung in
+`pthread_cond_destroy` inside libswscale during the fork's garbage collection. A child therefore gets
+only picklable arguments and builds its own runner and queue connection.
 """
 
 from __future__ import annotations
 
-import contextlib
 import logging
 import multiprocessing
 import os
@@ -28,16 +31,28 @@ POLL_S = 0.25
 GRACE_S = 2.0
 """After SIGTERM, how long a child may take to exit before SIGKILL."""
 
-_inherited: list[Any] = []
-"""Connections inherited from the parent: kept referenced (never closed in the child) so that their
-finalisers cannot touch the parent's database handle."""
+PRELOAD = ["server.jobs.tasks"]
+"""Imported once by the fork server, so that job children do not pay for numpy, OpenCV, pycolmap."""
+
+_context: multiprocessing.context.ForkServerContext | None = None
 
 
-def run_in_child(target: Callable[[], None], should_stop: Callable[[], bool]) -> int | None:
-    """Run `target` in a forked child; return its exit code, or None when `should_stop()` became true
-    and the child was stopped (SIGTERM, then SIGKILL after GRACE_S)."""
-    ctx = multiprocessing.get_context("fork")
-    proc = ctx.Process(target=_child_main, args=(target, os.getpid()), name="ibr-job")
+def _forkserver() -> multiprocessing.context.ForkServerContext:
+    global _context
+    if _context is None:
+        ctx = multiprocessing.get_context("forkserver")
+        ctx.set_forkserver_preload(PRELOAD)
+        _context = ctx
+    return _context
+
+
+def run_in_child(
+    target: Callable[..., None], args: tuple[Any, ...], should_stop: Callable[[], bool]
+) -> int | None:
+    """Run `target(*args)` (a module-level function, picklable arguments) in a child process; return
+    its exit code, or None when `should_stop()` became true and the child was stopped (SIGTERM, then
+    SIGKILL after GRACE_S)."""
+    proc = _forkserver().Process(target=_child_main, args=(target, args, os.getpid()), name="ibr-job")
     proc.start()
     try:
         while True:
@@ -62,27 +77,21 @@ def stop_child(proc: multiprocessing.process.BaseProcess) -> None:
         proc.join(5.0)
 
 
-def _child_main(target: Callable[[], None], parent_pid: int) -> None:
+def _child_main(target: Callable[..., None], args: tuple[Any, ...], parent_pid: int) -> None:
     threading.Thread(target=_exit_with_parent, args=(parent_pid,), daemon=True).start()
-    target()
+    target(*args)
 
 
 def _exit_with_parent(parent_pid: int) -> None:
-    """A child whose worker died (SIGKILL) stops too: its lease is gone and another worker resumes."""
-    while os.getppid() == parent_pid:
+    """A child whose worker died (SIGKILL) stops too: its lease is gone and another worker resumes.
+    (The child's parent is the fork server, so the worker is watched by its pid.)"""
+    while True:
         time.sleep(1.0)
+        try:
+            os.kill(parent_pid, 0)
+        except ProcessLookupError:
+            break
+        except PermissionError:  # the pid was reused by another user's process: ours is gone
+            break
     log.warning("job process: worker %d is gone; exiting", parent_pid)
     os._exit(3)
-
-
-def reset_queue_after_fork(huey: Any) -> None:
-    """In a forked child: give huey's SQL storage a fresh lock and connection (the parent's lock may
-    have been held by another thread at fork time, and an SQLite connection must not cross a fork).
-    Redis storage needs nothing: redis-py's pool reconnects in a new process by itself."""
-    storage = getattr(huey, "storage", None)
-    if storage is None or not hasattr(storage, "_conn"):
-        return
-    with contextlib.suppress(AttributeError):
-        _inherited.append(storage._conn)
-        storage._conn = None
-        storage.lock = threading.Lock()

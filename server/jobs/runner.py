@@ -131,14 +131,15 @@ class JobRunner:
         storage: Storage,
         enqueue_job: Callable[[str], None],
         enqueue_part: Callable[[str, str, int], None],
-        after_fork: Callable[[], None] | None = None,
+        child_entry: Callable[[str, str, str], None] | None = None,
     ) -> None:
         self.settings = settings
         self.storage = storage
         self.enqueue_job = enqueue_job
         self.enqueue_part = enqueue_part
-        self.after_fork = after_fork
-        """Run first in a job's child process (server.jobs.isolation: the queue's connection)."""
+        self.child_entry = child_entry
+        """`(settings JSON, job id, lease owner)` → runs the job in a child process (server.jobs.tasks
+        .run_job_in_child); None runs jobs in the calling thread whatever `job_isolation` says."""
 
     # ------------------------------------------------------------------------------ lease handling
     def _acquire(self, jid: str, owner: str) -> JobRecord | None:
@@ -229,8 +230,8 @@ class JobRunner:
             log.info("job %s: finished or running elsewhere, skipping", jid)
             return
         with Heartbeat(self.settings.job_lease_s / 3.0, lambda: self._renew(jid, owner)):
-            if self.settings.job_isolation == "process":
-                failed = self._execute_in_child(rec, owner)
+            if self.settings.job_isolation == "process" and self.child_entry is not None:
+                failed = self._execute_in_child(self.child_entry, jid, owner)
             else:
                 failed = self._execute(rec, owner)
         if failed and self._should_retry(jid):
@@ -253,24 +254,23 @@ class JobRunner:
             return True
         return False
 
-    def _execute_in_child(self, rec: JobRecord, owner: str) -> bool:
+    def _execute_in_child(self, entry: Callable[[str, str, str], None], jid: str, owner: str) -> bool:
         """`_execute` in a child process (server.jobs.isolation), stopped at once on a cancel request.
         True when the job failed (the child exits with FAILED_EXIT, or died)."""
-        jid = rec["id"]
-
-        def child() -> None:
-            if self.after_fork is not None:
-                self.after_fork()
-            if self._execute(rec, owner):
-                sys.exit(FAILED_EXIT)
-
-        code = run_in_child(child, lambda: self._cancel_requested(jid))
+        args = (self.settings.model_dump_json(), jid, owner)
+        code = run_in_child(entry, args, lambda: self._cancel_requested(jid))
         if code is None:
             self._finish_cancel(jid, owner)
             return False
         if code not in (0, FAILED_EXIT):
             self._on_error(jid, owner, RuntimeError(f"the job's process exited with code {code}"))
         return code != 0
+
+    def execute_leased(self, jid: str, owner: str) -> None:
+        """In a job's child process: run the job whose lease `owner` (the parent's worker) holds; exits
+        with FAILED_EXIT when it failed."""
+        if self._execute(self.storage.get_job(jid), owner):
+            sys.exit(FAILED_EXIT)
 
     def _should_retry(self, jid: str) -> bool:
         rec = self.storage.get_job(jid)

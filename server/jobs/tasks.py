@@ -17,7 +17,6 @@ from typing import Any
 from huey import Huey
 
 from server.core.config import Settings
-from server.jobs.isolation import reset_queue_after_fork
 from server.jobs.queue import RENDER_SUFFIX, make_huey
 from server.jobs.runner import JobRunner, Reaper
 from server.storage import NotFoundError, Storage
@@ -68,16 +67,12 @@ def make_tasks(settings: Settings, huey: Huey | None = None) -> Tasks:
     storage = Storage(settings.storage)
     holder: dict[str, Tasks] = {}
 
-    def after_fork() -> None:
-        for queue in {id(huey): huey, id(render_huey): render_huey}.values():
-            reset_queue_after_fork(queue)
-
     runner = JobRunner(
         settings,
         storage,
         enqueue_job=lambda jid: holder["t"].enqueue_job(jid),
         enqueue_part=lambda jid, stage, i: holder["t"].enqueue_part(jid, stage, i),
-        after_fork=after_fork,
+        child_entry=run_job_in_child,
     )
 
     @huey.task(name="ibr.job", retries=max(0, settings.job_max_attempts - 1), retry_delay=RETRY_DELAY_S)
@@ -108,3 +103,10 @@ def make_tasks(settings: Settings, huey: Huey | None = None) -> Tasks:
     )
     holder["t"] = tasks
     return tasks
+
+
+def run_job_in_child(settings_json: str, job_id: str, lease_owner: str) -> None:
+    """A job's child process (server.jobs.isolation): its own queue connection and runner, then the job
+    under the lease its parent worker holds and renews."""
+    tasks = make_tasks(Settings.model_validate_json(settings_json))
+    tasks.runner.execute_leased(job_id, lease_owner)

@@ -1,11 +1,15 @@
 """Cancelling jobs and running them in child processes (server.jobs.isolation): a queued job ends at
-once, a running one stops at its next progress report (thread) or at once (process), a dead worker's
-cancelled job is closed by the reaper, and a job process that dies is a transient failure."""
+once, a running one stops at its next progress report (thread) or is stopped (process: a real render
+in a real child), a dead worker's cancelled job is closed by the reaper, and a job process that dies is
+a transient failure."""
 
 from __future__ import annotations
 
+import multiprocessing
 import os
+import signal
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -18,6 +22,7 @@ from server.jobs.records import new_job_record, request_cancel
 from server.jobs.runner import RetryJob
 from server.jobs.tasks import Tasks, make_tasks
 from server.storage import Storage
+from tests.server.conftest import publish_synthetic_dataset
 
 
 def _tasks(tmp_path: Path, isolation: str) -> Tasks:
@@ -69,34 +74,58 @@ def test_a_running_job_in_a_thread_stops_at_its_next_progress_report(
     assert not storage.partial_render_path(jid).exists()
 
 
-def test_a_job_process_is_stopped_at_once_on_cancel(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+def _real_render_job(storage: Storage, frames: int = 3000) -> str:
+    """A render job of a real (small, synthetic) dataset that runs for a while in its child process."""
+    did = publish_synthetic_dataset(storage)
+    path = {
+        "format": "ibr-camera-path",
+        "version": 1,
+        "fps": 30,
+        "size": [160, 120],
+        "frames": [{"position": [0.001 * i, 0, 0], "quaternion": [1, 0, 0, 0]} for i in range(frames)],
+    }
+    rec = new_job_record("render", options={"path": path}, dataset_id=did)
+    storage.create_job(rec)
+    return rec["id"]
+
+
+def _when(condition: Any, timeout: float = 120) -> None:
+    deadline = time.monotonic() + timeout
+    while not condition():
+        assert time.monotonic() < deadline, "condition not reached"
+        time.sleep(0.05)
+
+
+def test_a_job_process_is_stopped_on_cancel_and_its_files_removed(tmp_path: Path) -> None:
     tasks = _tasks(tmp_path, "process")
     storage = tasks.runner.storage
-    jid = _render_job(storage)
-
-    def stuck(*_a: object, **_kw: object) -> dict[str, int]:
-        storage.partial_render_path(jid).write_bytes(b"frames so far")
-        storage.update_job(jid, request_cancel)
-        time.sleep(60)  # no progress report: only stopping the process ends this
-        return {"frames": 1}
-
-    monkeypatch.setattr(runner_module, "render_camera_path", stuck)
-    tasks.runner.run_job(jid)  # had the process not been stopped, the render would succeed after 60 s
+    jid = _real_render_job(storage)
+    with ThreadPoolExecutor(1) as pool:
+        run = pool.submit(tasks.runner.run_job, jid)  # the worker thread
+        _when(lambda: storage.get_job(jid)["progress"] > 0)  # the child is rendering frames
+        storage.update_job(jid, request_cancel)  # the user's DELETE
+        run.result(timeout=60)
     rec = storage.get_job(jid)
-    assert rec["state"] == "cancelled" and not storage.partial_render_path(jid).exists()
+    assert rec["state"] == "cancelled" and rec["progress"] < 0.9
+    assert not storage.partial_render_path(jid).exists() and not storage.render_path(jid).exists()
+    assert multiprocessing.active_children() == []  # the child was reaped
 
 
-def test_a_job_process_that_dies_is_a_transient_failure(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
-) -> None:
+def test_a_job_process_that_dies_is_a_transient_failure(tmp_path: Path) -> None:
     tasks = _tasks(tmp_path, "process")
     storage = tasks.runner.storage
-    jid = _render_job(storage)
-    monkeypatch.setattr(runner_module, "render_camera_path", lambda *_a, **_kw: os._exit(9))
-    with pytest.raises(RetryJob):
-        tasks.runner.run_job(jid)
+    jid = _real_render_job(storage)
+    with ThreadPoolExecutor(1) as pool:
+        run = pool.submit(tasks.runner.run_job, jid)
+        _when(lambda: storage.get_job(jid)["progress"] > 0)
+        (child,) = [p for p in multiprocessing.active_children() if p.name == "ibr-job"]
+        assert child.pid is not None
+        os.kill(child.pid, signal.SIGKILL)  # as the kernel's OOM killer would
+        with pytest.raises(RetryJob):
+            run.result(timeout=60)
     rec = storage.get_job(jid)
-    assert rec["state"] == "queued" and "exited with code 9" in str(rec["error"])
+    assert rec["state"] == "queued" and "exited with code -9" in str(rec["error"])
+    assert not storage.partial_render_path(jid).exists()
 
 
 def test_the_reaper_closes_a_cancelled_job_whose_worker_died(tmp_path: Path) -> None:
