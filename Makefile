@@ -5,7 +5,7 @@ PY := $(VENV)/bin/python
 IBR := $(VENV)/bin/ibr
 STAMP := $(VENV)/.installed
 
-.PHONY: setup demo test lint typecheck clean
+.PHONY: setup demo test lint typecheck clean mutate
 
 $(STAMP): pyproject.toml scripts/setup.sh
 	bash scripts/setup.sh
@@ -25,3 +25,6 @@ test: setup
 clean:
 	rm -rf $(VENV) data out
 
+# Mutation testing of the critical modules, on demand only (not in `test`): docs/testing.md
+mutate: setup
+	bash scripts/mutate.sh
