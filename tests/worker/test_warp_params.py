@@ -24,7 +24,11 @@ from worker.warp_math import WarpParams, compute_image_warp
     ],
 )
 def test_the_smallest_valid_parameters_are_accepted(fields: dict[str, Any]) -> None:
-    labels, xy, depth = _two_superpixels()
+    labels = np.zeros((4, 8), np.int32)  # small: a 0.5 px cell makes a dense grid
+    labels[:, 4:] = 1
+    ys, xs = np.mgrid[0:4, 0:8]
+    xy = np.column_stack([xs.ravel(), ys.ravel()]).astype(np.float64)
+    depth = np.full(len(xy), 4.0)
     warp, stats = compute_image_warp(labels, xy, WarpParams(**fields), sample_depth=depth)  # validates first
     assert (
         stats.n_superpixels == 2

@@ -214,7 +214,7 @@ def test_the_dataset_is_loaded_once_per_session_and_released_after(dataset: tupl
 
 def test_a_reduced_frame_shows_the_same_view_smaller(dataset: tuple[Settings, str]) -> None:
     settings, did = dataset
-    fast = settings.model_copy(update={"moving_scale": 0.5, "moving_quality": 90, "rest_delay_ms": 400.0})
+    fast = settings.model_copy(update={"moving_scale": 0.5, "moving_quality": 90, "rest_delay_ms": 250.0})
 
     async def script(c: Client) -> None:
         assert c.info is not None
@@ -240,7 +240,7 @@ def test_a_reduced_frame_shows_the_same_view_smaller(dataset: tuple[Settings, st
 
 def test_the_adaptive_settings_come_from_the_server_settings(dataset: tuple[Settings, str]) -> None:
     settings, did = dataset
-    custom = settings.model_copy(update={"moving_scale": 0.25, "moving_quality": 33, "rest_delay_ms": 600.0})
+    custom = settings.model_copy(update={"moving_scale": 0.25, "moving_quality": 33, "rest_delay_ms": 300.0})
 
     async def script(c: Client) -> None:
         assert c.info is not None
@@ -256,7 +256,7 @@ def test_the_adaptive_settings_come_from_the_server_settings(dataset: tuple[Sett
             headers.append((header, arrived))
         (_, _), (small, t_small), (rest, t_rest) = headers
         assert (small.width, small.height, small.quality) == (16, 16, 33)  # 64×48 × 0.25, at least 16 px
-        assert (rest.width, rest.quality) == (64, 80) and t_rest - t_small >= 0.5  # after the rest delay
+        assert (rest.width, rest.quality) == (64, 80) and t_rest - t_small >= 0.25  # after the rest delay
 
     _run((custom, did), script, adaptive=True, quality=80)
 
@@ -299,11 +299,11 @@ def test_a_camera_that_keeps_moving_stays_reduced_when_frames_are_slower_than_th
     real = RenderService._render_sync
 
     def slow(self: RenderService, *args: Any) -> Any:
-        time.sleep(0.25)  # longer than the 0.1 s rest delay
+        time.sleep(0.12)  # longer than the 0.05 s rest delay
         return real(self, *args)
 
     monkeypatch.setattr(RenderService, "_render_sync", slow)
-    quick = settings.model_copy(update={"rest_delay_ms": 100.0})
+    quick = settings.model_copy(update={"rest_delay_ms": 50.0})
 
     async def script(c: Client) -> None:
         assert c.info is not None
@@ -311,21 +311,21 @@ def test_a_camera_that_keeps_moving_stays_reduced_when_frames_are_slower_than_th
         headers = []
 
         async def move() -> None:
-            for seq in range(1, 31):  # a pose every 40 ms for 1.2 s
+            for seq in range(1, 21):  # a pose every 25 ms for 0.5 s
                 x = p.position[0] + 0.002 * seq
                 c.send(
                     Pose(seq=seq, client_time_ms=0.0, position=(x, *p.position[1:]), quaternion=p.quaternion)
                 )
-                await asyncio.sleep(0.04)
+                await asyncio.sleep(0.025)
 
         mover = asyncio.create_task(move())
         while True:
             h, _, _ = await c.next("frame")
             headers.append(h)
-            if h.seq == 30 and not h.adaptive:
+            if h.seq == 20 and not h.adaptive:
                 break
         await mover
-        moving = [h for h in headers if h.seq not in (1, 30)]
+        moving = [h for h in headers if h.seq not in (1, 20)]
         assert moving and all(h.adaptive for h in moving), [(h.seq, h.adaptive) for h in headers]
         assert (await c.stats()).poses_skipped > 0  # newer poses replaced the unrendered ones
 

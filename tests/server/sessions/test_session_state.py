@@ -291,12 +291,12 @@ def test_a_renderer_fallback_is_noted(dataset: tuple[Settings, str], monkeypatch
 
 def test_stats_are_sent_every_interval(dataset: tuple[Settings, str]) -> None:
     settings, did = dataset
-    fast = settings.model_copy(update={"stats_interval_s": 0.2})
+    fast = settings.model_copy(update={"stats_interval_s": 0.1})
 
     async def script(c: Client) -> None:
         t0 = time.monotonic()
         await c.next(Stats)
         await c.next(Stats)
-        assert 0.3 <= time.monotonic() - t0 < 1.5
+        assert 0.15 <= time.monotonic() - t0 < 1.0
 
     _run((fast, did), script)
