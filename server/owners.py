@@ -70,13 +70,6 @@ def check_visible(
         raise NotFoundError(f"{what} not found")
 
 
-def stamp(principal: Principal) -> str:
-    """The owner id to record on something `principal` creates (share links create nothing)."""
-    if principal.read_only:
-        raise PermissionError("a share link is read-only")
-    return principal.id
-
-
 # ------------------------------------------------------------------------------------ share links
 def _digest(secret: str) -> str:
     return hashlib.sha256(secret.encode()).hexdigest()
